@@ -1,0 +1,82 @@
+"""The `servotune` command line: one entry point, one module per subcommand.
+
+Each subcommand lives in ``tools/cmd_<name>.py`` and exposes
+``register(subparsers) -> None``, which adds its parser and sets
+``func=<callable(args) -> int>`` as the parser default. A user's mistake is
+reported as one line on stderr with exit status 2 (argparse's convention);
+a failure of the job itself exits 1. No traceback is shown for either.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Subcommand modules, in the order `--help` lists them. A module that is not
+# present yet (a later issue) is simply skipped.
+SUBCOMMANDS = (
+    "demo",
+    "tune",
+    "emulate",
+    "export",
+    "eds",
+    "bench",
+    "identify",
+    "optimize",
+    "validate",
+    "vcan_up",
+)
+
+
+class UserError(Exception):
+    """A mistake the user can fix (bad file, bad value): one line, exit 2."""
+
+
+class JobError(Exception):
+    """The job failed (drive lost, rollback, ...): one line, exit 1."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="servotune",
+        description=(
+            "Servo-drive auto-tuner for CANopen CiA 402 drives, with an emulated "
+            "drive to develop and prove it against. Units: positions in mm, "
+            "velocities in mm/s, torques in % of rated torque, times in s "
+            "unless an option says otherwise."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"tools.cmd_{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"tools.cmd_{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"servotune {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except JobError as exc:
+        print(f"servotune {args.command}: failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"servotune {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
