@@ -1,0 +1,384 @@
+"""SDO server (device side) and SDO client (master side), CiA 301 section 7.2.4.
+
+Expedited and segmented upload and download. Block transfer is not
+implemented: a block request is answered with abort 0x05040001.
+
+Server decisions where CiA 301 leaves room (documented in docs/protocol.md):
+- A request frame must be 8 bytes; a shorter one gets abort 0x05040001
+  (index and sub-index taken from the frame when present, else 0).
+- An abort from the client ends any transfer and gets no response.
+- An initiate request while a segmented transfer is open starts a new
+  transfer (the old one is dropped), so a master that lost a frame recovers.
+- A segment request with no transfer open gets abort 0x05040001; a wrong
+  toggle bit abort 0x05030000.
+- A segmented download whose byte count differs from the indicated size
+  gets 0x06070010; more bytes than MAX_SEGMENTED_BYTES get 0x05040005.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING
+
+from protocol import formats as f
+from protocol.cobid import check_node_id, sdo_rx_cobid, sdo_tx_cobid
+from protocol.errors import FrameError, ProtocolError, SdoAbortCode, SdoAbortError, SdoTimeoutError
+from protocol.od import DataType, ObjectDictionary, decode_value, encode_value, type_size
+
+if TYPE_CHECKING:  # pragma: no cover
+    from protocol.canbus import CanPort
+
+MAX_SEGMENTED_BYTES = 65536  # largest segmented download the server buffers
+
+
+# --- frame builders (8 bytes each) ------------------------------------------------
+def build_abort(index: int, sub: int, code: int) -> bytes:
+    return f.build(f.SDO_ABORT, dict(command=dict(), index=index, subindex=sub, code=code))
+
+
+def build_initiate_upload_request(index: int, sub: int) -> bytes:
+    return f.build(f.SDO_ADDRESSED, dict(command=dict(cs=f.ClientCommand.INITIATE_UPLOAD),
+                                         index=index, subindex=sub))
+
+
+def build_initiate_download_response(index: int, sub: int) -> bytes:
+    return f.build(f.SDO_ADDRESSED, dict(command=dict(cs=f.ServerCommand.INITIATE_DOWNLOAD),
+                                         index=index, subindex=sub))
+
+
+def build_initiate(cs_: int, index: int, sub: int, data: bytes | None, size: int | None) -> bytes:
+    """Initiate download request (cs 1) or initiate upload response (cs 2).
+
+    ``data`` given (<= 4 bytes): expedited with size indicated. Otherwise
+    segmented; ``size`` indicated when not None.
+    """
+    if data is not None:
+        if not 1 <= len(data) <= 4:
+            raise FrameError(f"expedited data is 1..4 bytes, got {len(data)}")
+        cmd = dict(cs=cs_, n=4 - len(data), e=True, s=True)
+        payload = bytes(data).ljust(4, b"\x00")
+    else:
+        cmd = dict(cs=cs_, n=0, e=False, s=size is not None)
+        payload = (size or 0).to_bytes(4, "little")
+    return f.build(f.SDO_INITIATE, dict(command=cmd, index=index, subindex=sub, data=payload))
+
+
+def build_segment(cs_: int, toggle: int, chunk: bytes, last: bool) -> bytes:
+    """Download segment request (cs 0) or upload segment response (cs 0): up to 7 bytes."""
+    if len(chunk) > 7:
+        raise FrameError(f"a segment carries at most 7 bytes, got {len(chunk)}")
+    return f.build(f.SDO_SEGMENT, dict(command=dict(cs=cs_, t=toggle, n=7 - len(chunk), c=last),
+                                       data=bytes(chunk).ljust(7, b"\x00")))
+
+
+def build_toggle(cs_: int, toggle: int) -> bytes:
+    """Upload segment request (cs 3) or download segment response (cs 1)."""
+    return f.build(f.SDO_TOGGLE, dict(command=dict(cs=cs_, t=toggle)))
+
+
+class _Transfer(IntEnum):
+    IDLE = 0
+    DOWNLOAD = 10
+    UPLOAD = 20
+
+
+@dataclass(slots=True)
+class _State:
+    kind: _Transfer = _Transfer.IDLE
+    index: int = 0
+    sub: int = 0
+    toggle: int = 0
+    size: int | None = None
+    buffer: bytearray | None = None
+    data: bytes = b""
+    offset: int = 0
+
+
+class SdoServer:
+    """The device side of one SDO channel: one request payload in, one response out."""
+
+    def __init__(self, od: ObjectDictionary, node_id: int) -> None:
+        self.od = od
+        self.node_id = check_node_id(node_id)
+        self.rx_cobid = sdo_rx_cobid(node_id)
+        self.tx_cobid = sdo_tx_cobid(node_id)
+        self._s = _State()
+        self._lock = threading.Lock()
+        self.last_exception: BaseException | None = None  # an unexpected hook error, for debugging
+
+    @property
+    def busy(self) -> bool:
+        """True while a segmented transfer is open."""
+        return self._s.kind is not _Transfer.IDLE
+
+    def handle(self, data: bytes) -> bytes | None:
+        """Answer one request (the payload of COB-ID 0x600+id). Never raises."""
+        with self._lock:
+            try:
+                return self._handle(bytes(data))
+            except SdoAbortError as exc:
+                self._s = _State()
+                return build_abort(exc.index, exc.subindex, exc.code)
+            except Exception as exc:  # a hook's bug must not reach the bus
+                self.last_exception = exc
+                index, sub = self._s.index, self._s.sub
+                self._s = _State()
+                return build_abort(index, sub, SdoAbortCode.GENERAL)
+
+    def _abort(self, code: int, index: int | None = None, sub: int | None = None) -> bytes:
+        index = self._s.index if index is None else index
+        sub = self._s.sub if sub is None else sub
+        self._s = _State()
+        return build_abort(index, sub, code)
+
+    def _handle(self, data: bytes) -> bytes | None:
+        if not data:
+            return self._abort(SdoAbortCode.INVALID_COMMAND, 0, 0)
+        ccs = data[0] >> 5
+        if ccs == f.ClientCommand.ABORT:
+            self._s = _State()
+            return None
+        if len(data) != 8:
+            index = int.from_bytes(data[1:3], "little") if len(data) >= 3 else 0
+            sub = data[3] if len(data) >= 4 else 0
+            return self._abort(SdoAbortCode.INVALID_COMMAND, index, sub)
+        if ccs == f.ClientCommand.INITIATE_DOWNLOAD:
+            return self._initiate_download(f.parse(f.SDO_INITIATE, data))
+        if ccs == f.ClientCommand.DOWNLOAD_SEGMENT:
+            return self._download_segment(f.parse(f.SDO_SEGMENT, data))
+        if ccs == f.ClientCommand.INITIATE_UPLOAD:
+            return self._initiate_upload(f.parse(f.SDO_ADDRESSED, data))
+        if ccs == f.ClientCommand.UPLOAD_SEGMENT:
+            return self._upload_segment(f.parse(f.SDO_TOGGLE, data))
+        # block upload (5), block download (6) and the undefined 7
+        index = int.from_bytes(data[1:3], "little")
+        return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
+
+    # --- download ------------------------------------------------------------
+    def _initiate_download(self, req) -> bytes:
+        index, sub, cmd = req.index, req.subindex, req.command
+        self._s = _State(index=index, sub=sub)
+        entry = self.od.check_writable(index, sub)
+        if cmd.e:
+            if cmd.s:
+                payload = req.data[: 4 - cmd.n]
+            else:  # size not indicated: the object's own size, else all 4 bytes
+                size = type_size(entry.data_type)
+                payload = req.data[:size] if size is not None and size <= 4 else req.data
+            self.od.write_raw(index, sub, payload)
+            self._s = _State()
+            return build_initiate_download_response(index, sub)
+        size = int.from_bytes(req.data, "little") if cmd.s else None
+        fixed = type_size(entry.data_type)
+        if size is not None and fixed is not None and size != fixed:
+            code = SdoAbortCode.LENGTH_TOO_HIGH if size > fixed else SdoAbortCode.LENGTH_TOO_LOW
+            raise SdoAbortError(code, index, sub)
+        if size is not None and size > MAX_SEGMENTED_BYTES:
+            raise SdoAbortError(SdoAbortCode.OUT_OF_MEMORY, index, sub)
+        self._s = _State(_Transfer.DOWNLOAD, index, sub, 0, size, bytearray())
+        return build_initiate_download_response(index, sub)
+
+    def _download_segment(self, req) -> bytes:
+        s = self._s
+        if s.kind is not _Transfer.DOWNLOAD:
+            return self._abort(SdoAbortCode.INVALID_COMMAND)
+        if req.command.t != s.toggle:
+            return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
+        s.buffer += req.data[: 7 - req.command.n]
+        if len(s.buffer) > (s.size if s.size is not None else MAX_SEGMENTED_BYTES):
+            code = SdoAbortCode.LENGTH_MISMATCH if s.size is not None else SdoAbortCode.OUT_OF_MEMORY
+            return self._abort(code)
+        toggle = s.toggle
+        if req.command.c:
+            if s.size is not None and len(s.buffer) != s.size:
+                return self._abort(SdoAbortCode.LENGTH_MISMATCH)
+            self.od.write_raw(s.index, s.sub, bytes(s.buffer))
+            self._s = _State()
+        else:
+            s.toggle ^= 1
+        return build_toggle(f.ServerCommand.DOWNLOAD_SEGMENT, toggle)
+
+    # --- upload --------------------------------------------------------------
+    def _initiate_upload(self, req) -> bytes:
+        index, sub = req.index, req.subindex
+        self._s = _State(index=index, sub=sub)
+        data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
+        if 1 <= len(data) <= 4:
+            self._s = _State()
+            return build_initiate(f.ServerCommand.INITIATE_UPLOAD, index, sub, data, None)
+        self._s = _State(_Transfer.UPLOAD, index, sub, 0, len(data), None, data, 0)
+        return build_initiate(f.ServerCommand.INITIATE_UPLOAD, index, sub, None, len(data))
+
+    def _upload_segment(self, req) -> bytes:
+        s = self._s
+        if s.kind is not _Transfer.UPLOAD:
+            return self._abort(SdoAbortCode.INVALID_COMMAND)
+        if req.command.t != s.toggle:
+            return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
+        chunk = s.data[s.offset : s.offset + 7]
+        s.offset += len(chunk)
+        last = s.offset >= len(s.data)
+        frame = build_segment(f.ServerCommand.UPLOAD_SEGMENT, s.toggle, chunk, last)
+        if last:
+            self._s = _State()
+        else:
+            s.toggle ^= 1
+        return frame
+
+
+class SdoClient:
+    """The master side of the default SDO channel of one node.
+
+    ``timeout`` (s) is the wait for each response; an initiate request is
+    re-sent up to ``retries`` times before SdoTimeoutError. A silent server
+    during a segmented transfer gets abort 0x05040000 and the client raises
+    SdoTimeoutError (re-sending a segment would break the toggle sequence).
+    On its own protocol errors the client sends the abort frame (CiA 301) and
+    raises SdoAbortError with that code.
+    """
+
+    def __init__(self, port: "CanPort", node_id: int, timeout: float = 0.5, retries: int = 2) -> None:
+        self.node_id = check_node_id(node_id)
+        if timeout <= 0:
+            raise ValueError(f"timeout must be > 0 s, got {timeout}")
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.port = port
+        self.timeout = float(timeout)
+        self.retries = int(retries)
+        self.rx_cobid = sdo_rx_cobid(node_id)  # we send here
+        self.tx_cobid = sdo_tx_cobid(node_id)  # the server answers here
+        self._responses: queue.Queue[bytes] = queue.Queue()
+        self._lock = threading.Lock()  # one transfer at a time
+        self._unsubscribe = port.subscribe(self.tx_cobid, self._on_frame)
+
+    def close(self) -> None:
+        self._unsubscribe()
+
+    def _on_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self._responses.put(bytes(data))
+
+    # --- plumbing --------------------------------------------------------------
+    def _drain(self) -> None:
+        while True:
+            try:
+                self._responses.get_nowait()
+            except queue.Empty:
+                return
+
+    def _wait(self) -> bytes | None:
+        try:
+            return self._responses.get(timeout=self.timeout)
+        except queue.Empty:
+            return None
+
+    def _request(self, frame: bytes, index: int, sub: int, *, retry: bool) -> bytes:
+        attempts = 1 + (self.retries if retry else 0)
+        for _ in range(attempts):
+            self._drain()
+            self.port.send(self.rx_cobid, frame)
+            response = self._wait()
+            if response is not None:
+                return self._check_abort(response, index, sub)
+        if not retry:
+            self._send_abort(index, sub, SdoAbortCode.TIMED_OUT)
+        raise SdoTimeoutError(
+            f"node {self.node_id}: no SDO response for 0x{index:04X}:{sub:02X} within "
+            f"{self.timeout} s ({attempts} attempt{'s' if attempts > 1 else ''})")
+
+    def _check_abort(self, response: bytes, index: int, sub: int) -> bytes:
+        if len(response) != 8:
+            self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+        if response[0] >> 5 == f.ServerCommand.ABORT:
+            msg = f.parse(f.SDO_ABORT, response)
+            raise SdoAbortError(msg.code, msg.index, msg.subindex)
+        return response
+
+    def _send_abort(self, index: int, sub: int, code: int) -> None:
+        self.port.send(self.rx_cobid, build_abort(index, sub, code))
+
+    def _fail(self, index: int, sub: int, code: int):
+        self._send_abort(index, sub, code)
+        raise SdoAbortError(code, index, sub, "detected by the client")
+
+    def _expect(self, response: bytes, scs: int, index: int, sub: int, *, addressed: bool) -> None:
+        if response[0] >> 5 != scs:
+            self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+        if addressed and (int.from_bytes(response[1:3], "little") != index or response[3] != sub):
+            self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+
+    # --- services --------------------------------------------------------------
+    def upload(self, index: int, sub: int) -> bytes:
+        """Read the raw bytes of an object (expedited or segmented, as the server chooses)."""
+        with self._lock:
+            response = self._request(build_initiate_upload_request(index, sub), index, sub, retry=True)
+            self._expect(response, f.ServerCommand.INITIATE_UPLOAD, index, sub, addressed=True)
+            init = f.parse(f.SDO_INITIATE, response)
+            if init.command.e:
+                return init.data[: 4 - init.command.n] if init.command.s else init.data
+            size = int.from_bytes(init.data, "little") if init.command.s else None
+            out = bytearray()
+            toggle = 0
+            while True:
+                seg = self._request(build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle), index, sub,
+                                    retry=False)
+                self._expect(seg, f.ServerCommand.UPLOAD_SEGMENT, index, sub, addressed=False)
+                msg = f.parse(f.SDO_SEGMENT, seg)
+                if msg.command.t != toggle:
+                    self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
+                out += msg.data[: 7 - msg.command.n]
+                if size is not None and len(out) > size:
+                    self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
+                if msg.command.c:
+                    break
+                toggle ^= 1
+            if size is not None and len(out) != size:
+                self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
+            return bytes(out)
+
+    def download(self, index: int, sub: int, data: bytes) -> None:
+        """Write raw bytes: expedited for 1..4 bytes, segmented (size indicated) otherwise."""
+        data = bytes(data)
+        with self._lock:
+            if 1 <= len(data) <= 4:
+                frame = build_initiate(f.ClientCommand.INITIATE_DOWNLOAD, index, sub, data, None)
+                response = self._request(frame, index, sub, retry=True)
+                self._expect(response, f.ServerCommand.INITIATE_DOWNLOAD, index, sub, addressed=True)
+                return
+            frame = build_initiate(f.ClientCommand.INITIATE_DOWNLOAD, index, sub, None, len(data))
+            response = self._request(frame, index, sub, retry=True)
+            self._expect(response, f.ServerCommand.INITIATE_DOWNLOAD, index, sub, addressed=True)
+            toggle = 0
+            offset = 0
+            while True:
+                chunk = data[offset : offset + 7]
+                offset += len(chunk)
+                last = offset >= len(data)
+                seg = build_segment(f.ClientCommand.DOWNLOAD_SEGMENT, toggle, chunk, last)
+                response = self._request(seg, index, sub, retry=False)
+                self._expect(response, f.ServerCommand.DOWNLOAD_SEGMENT, index, sub, addressed=False)
+                if (response[0] >> 4) & 1 != toggle:
+                    self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
+                if last:
+                    return
+                toggle ^= 1
+
+    def read(self, index: int, sub: int, data_type: DataType) -> object:
+        """Upload and decode. An expedited answer without size is cut to the type's size."""
+        data = self.upload(index, sub)
+        size = type_size(data_type)
+        if size is not None and len(data) > size:
+            data = data[:size]
+        return decode_value(data_type, data)
+
+    def write(self, index: int, sub: int, value: object, data_type: DataType) -> None:
+        """Encode ``value`` as ``data_type`` and download it."""
+        self.download(index, sub, encode_value(data_type, value))
+
+
+__all__ = ["SdoServer", "SdoClient", "MAX_SEGMENTED_BYTES", "build_abort", "build_initiate",
+           "build_segment", "build_toggle", "build_initiate_upload_request",
+           "build_initiate_download_response", "ProtocolError"]

@@ -1,0 +1,90 @@
+"""CanPort on python-can's virtual interface: dispatch, unsubscribe, SDO over a real bus."""
+
+import queue
+import uuid
+
+import can
+import pytest
+
+from protocol.canbus import CanPort
+from protocol.errors import ProtocolError
+from protocol.od import DataType
+from protocol.sdo import SdoClient, SdoServer
+
+from .helpers import sample_od
+
+
+def ports():
+    channel = f"port-{uuid.uuid4().hex}"
+    a = CanPort(can.Bus(interface="virtual", channel=channel), owns_bus=True)
+    b = CanPort(can.Bus(interface="virtual", channel=channel), owns_bus=True)
+    return a, b
+
+
+def test_subscriber_gets_only_its_cobid_and_catch_all_gets_every_frame():
+    a, b = ports()
+    try:
+        mine, every = queue.Queue(), queue.Queue()
+        b.subscribe(0x123, lambda cid, d, t: mine.put((cid, d)))
+        b.subscribe(None, lambda cid, d, t: every.put((cid, d)))
+        a.send(0x124, b"\x01")
+        a.send(0x123, b"\x02\x03")
+        assert mine.get(timeout=2) == (0x123, b"\x02\x03")
+        assert {every.get(timeout=2), every.get(timeout=2)} == {(0x124, b"\x01"), (0x123, b"\x02\x03")}
+        assert mine.empty()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_unsubscribed_callback_is_not_called_and_failing_callback_is_recorded():
+    a, b = ports()
+    try:
+        got = queue.Queue()
+        unsub = b.subscribe(0x100, lambda cid, d, t: got.put(d))
+        b.subscribe(0x101, lambda cid, d, t: 1 / 0)
+        b.subscribe(0x101, lambda cid, d, t: got.put(b"after-failure"))
+        unsub()
+        a.send(0x100, b"x")
+        a.send(0x101, b"y")
+        assert got.get(timeout=2) == b"after-failure"
+        assert got.empty()
+        assert isinstance(b.errors[0], ZeroDivisionError)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_send_refuses_29_bit_id_and_long_payload():
+    a, b = ports()
+    try:
+        with pytest.raises(ProtocolError):
+            a.send(0x800, b"")
+        with pytest.raises(ProtocolError):
+            a.send(0x100, bytes(9))
+    finally:
+        a.close()
+        b.close()
+
+
+def test_sdo_client_and_server_over_virtual_bus_segmented_round_trip():
+    dev, master = ports()
+    try:
+        od = sample_od()
+        server = SdoServer(od, 9)
+
+        def serve(cid, data, t):
+            response = server.handle(data)
+            if response is not None:
+                dev.send(server.tx_cobid, response)
+
+        dev.subscribe(server.rx_cobid, serve)
+        client = SdoClient(master, 9, timeout=1.0)
+        blob = bytes(range(200)) + bytes(100)
+        client.download(0x2000, 0, blob)
+        assert client.upload(0x2000, 0) == blob
+        client.write(0x2004, 0, -12, DataType.INTEGER16)
+        assert od.get((0x2004, 0)) == -12
+    finally:
+        dev.close()
+        master.close()
