@@ -1,0 +1,52 @@
+"""Drive profiles: the default loads; a broken profile names the file and the key."""
+
+from pathlib import Path
+
+import pytest
+
+from tools.profile import LOGICAL_PARAMS, DriveProfile, ProfileError
+
+DEFAULT = Path(__file__).resolve().parents[2] / "tools" / "profiles" / "emulated_drive.toml"
+
+
+def test_default_profile_maps_every_logical_parameter_to_panasonic_numbering():
+    p = DriveProfile.default()
+    assert set(p.params) == set(LOGICAL_PARAMS)
+    assert p.params["spd_gain1"].index == 0x3101 and p.params["spd_gain1"].scale == 0.1
+    assert p.params["trq_filt1"].to_raw(0.5) == 50
+    assert p.params["pos_gain1"].to_eng(500) == pytest.approx(50.0)
+
+
+def test_raw_conversion_clamps_to_the_data_type():
+    p = DriveProfile.default()
+    assert p.params["inertia_ratio_pct"].to_raw(1e9) == 0xFFFF
+    assert p.params["inertia_ratio_pct"].to_raw(-5) == 0
+
+
+def _write(tmp_path, text: str) -> Path:
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    return path
+
+
+def test_missing_parameter_is_named(tmp_path):
+    text = DEFAULT.read_text().replace(
+        'spd_int2          = { index = 0x3107, subindex = 0, scale = 0.1,  type = "UNSIGNED16", unit = "ms" }\n', "")
+    with pytest.raises(ProfileError, match=r"p\.toml: missing parameter params\.spd_int2"):
+        DriveProfile.load(_write(tmp_path, text))
+
+
+def test_bad_type_and_scale_are_named(tmp_path):
+    text = DEFAULT.read_text().replace('scale = 0.01, type = "UNSIGNED16"', 'scale = 0.01, type = "FLOAT"', 1)
+    with pytest.raises(ProfileError, match=r"params\.trq_filt1\.type"):
+        DriveProfile.load(_write(tmp_path, text))
+    text = DEFAULT.read_text().replace("scale = 0.01,", "scale = -1.0,", 1)
+    with pytest.raises(ProfileError, match=r"params\.trq_filt1\.scale must be > 0"):
+        DriveProfile.load(_write(tmp_path, text))
+
+
+def test_not_toml_and_missing_file_are_clear(tmp_path):
+    with pytest.raises(ProfileError, match="not a valid TOML"):
+        DriveProfile.load(_write(tmp_path, "[params\nx="))
+    with pytest.raises(ProfileError, match="no such profile file"):
+        DriveProfile.load(tmp_path / "none.toml")
