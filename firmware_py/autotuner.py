@@ -270,7 +270,7 @@ class AutoTuner:
         # oldest sample sits at head once the ring is full: roll it into time order
         np.add(self._arange, self._head, out=self._roll)
         np.remainder(self._roll, self._n, out=self._roll)
-        np.take(self._ring, self._roll, axis=1, out=self._eval.signals)
+        self._ring.take(self._roll, axis=1, out=self._eval.signals)
         self._eval.evaluate(self._mrec)
         rec = self._drec
         decide_into(rec, self._mrec, self._params, self._cfg, self._table)

@@ -265,10 +265,10 @@ class WindowEvaluator:
             count = int(np.count_nonzero(mask))
             torque_factor = math.nan
             if count >= cfg.min_high_count:
-                den = float(np.sum(self._tmp_m, where=mask))
+                den = float(np.add.reduce(self._tmp_m, where=mask))
                 np.abs(self._at1, out=self._tmp_m2)
                 if den > 0.0:
-                    torque_factor = float(np.sum(self._tmp_m2, where=mask)) / den
+                    torque_factor = float(np.add.reduce(self._tmp_m2, where=mask)) / den
             # eq. 7: sign changes with hysteresis, by forward-filling the last non-zero state
             d = cfg.zcr_deadband
             state = self._state
@@ -279,7 +279,7 @@ class WindowEvaluator:
             np.not_equal(state, 0, out=self._nz)
             np.multiply(self._arange, self._nz, out=self._idx)
             np.maximum.accumulate(self._idx, out=self._idx)
-            np.take(state, self._idx, out=self._held)
+            state.take(self._idx, out=self._held)
             np.not_equal(self._held1, self._held0, out=self._bm1)
             np.not_equal(self._held0, 0, out=self._bm2)
             np.logical_and(self._bm1, self._bm2, out=self._bm1)
@@ -300,7 +300,7 @@ class WindowEvaluator:
                 np.greater_equal(self._tmp_m2, 0.0, out=mask2)
                 np.logical_and(mask, mask2, out=mask)
                 if mask.any():
-                    asymmetry = max(0.0, float(np.max(self._tmp_m, where=mask, initial=-math.inf))) / peak
+                    asymmetry = max(0.0, float(np.maximum.reduce(self._tmp_m, where=mask, initial=-math.inf))) / peak
         finite = (inputs_finite and math.isfinite(mae_vel) and math.isfinite(mae_pos)
                   and math.isfinite(zcr) and math.isfinite(sigma_trq) and math.isfinite(sigma_vel)
                   and math.isfinite(max_abs_acc) and math.isfinite(asymmetry)
