@@ -1,0 +1,214 @@
+"""Window metrics (eqs. 1-5, 7, 13, 14, section 4.3) on hand-made windows, and the agreement
+of the fixed-memory WindowEvaluator with the reference window_metrics."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_py.config import TunerConfig
+from firmware_py.metrics import MetricsRecord, WindowEvaluator, preprocess, window_metrics
+
+CFG = TunerConfig()
+DT = 0.1
+
+
+def metrics(cv, av, cp=None, ap=None, ct=None, at=None, config=CFG):
+    n = len(cv)
+    zeros = [0.0] * n
+    return window_metrics(cv, av, cp or zeros, ap or zeros, ct or zeros, at or zeros, DT, config)
+
+
+def test_mae_vel_and_pos_are_mean_absolute_errors():
+    # |e_vel| = 2, 2, 0, 4 -> 2.0; |e_pos| = 0, 1, 2, 3 -> 1.5
+    m = metrics([10, 10, 10, 10], [8, 12, 10, 6], [0, 1, 2, 3], [0, 0, 0, 0])
+    assert m.mae_vel == 2.0
+    assert m.mae_pos == 1.5
+
+
+def test_zcr_alternating_pairs_is_half():
+    # e = +,+,-,-,+,+,-,-,+,+,- : 5 sign changes over N - 1 = 10 intervals
+    e = [1, 1, -1, -1, 1, 1, -1, -1, 1, 1, -1]
+    m = metrics([0.0] * 11, [-x for x in e])
+    assert m.zcr == pytest.approx(0.5)
+
+
+def test_zcr_skips_exact_zeros():
+    # non-zero states +, -, + : 2 changes; zeros neither count nor break a crossing
+    e = [1, 0, -1, 0, 0, 1, 1, 1, 1, 1, 1]
+    m = metrics([0.0] * 11, [-x for x in e])
+    assert m.zcr == pytest.approx(0.2)
+
+
+def test_zcr_deadband_is_hysteresis():
+    e = [2, -0.5, 0.5, -0.5, -2, 0.5, 2, 2, 2, 2, 2]
+    plain = metrics([0.0] * 11, [-x for x in e])
+    # plain sign changes: 2->-0.5, -0.5->0.5, 0.5->-0.5, -2->0.5 = 4 over 10
+    assert plain.zcr == pytest.approx(0.4)
+    banded = metrics([0.0] * 11, [-x for x in e], config=TunerConfig(zcr_deadband=1.0))
+    # states +1 (2), held, held, held, -1 (-2), held, +1 (2): 2 changes over 10
+    assert banded.zcr == pytest.approx(0.2)
+
+
+def torque_window(high_count=20, true_over_assumed=1.3, low_trq_high_acc=1):
+    """101 samples: `high_count` accelerations of |a| = 1000 mm/s^2 (alternating sign) and
+    100 - high_count small ones (distinct, 1..~99 mm/s^2). On the high samples the command
+    torque is what the assumed inertia needs (0.02 %/(mm/s^2) * a) and the actual torque is
+    true_over_assumed times that; `low_trq_high_acc` of them have a command below 5 %. On the
+    low samples friction dominates (cmd 1 %, act 5 %), which must stay out of A_high."""
+    m = 100
+    a = np.empty(m)
+    ct = np.empty(m)
+    at = np.empty(m)
+    high_idx = set(range(0, m, m // high_count)[:high_count]) if high_count else set()
+    k_low = 1
+    sign = 1.0
+    for t in range(m):
+        if t in high_idx:
+            a[t] = 1000.0 * sign
+            sign = -sign
+            ct[t] = 0.02 * a[t]
+            at[t] = true_over_assumed * ct[t]
+        else:
+            a[t] = float(k_low)
+            k_low += 1
+            ct[t], at[t] = 1.0, 5.0
+    for t in sorted(high_idx)[:low_trq_high_acc]:
+        ct[t] = 2.0 if ct[t] > 0 else -2.0
+        at[t] = 10.0 * np.sign(ct[t])
+    v = np.concatenate([[0.0], np.cumsum(a * DT)])
+    ctf = np.concatenate([[0.0], ct])
+    atf = np.concatenate([[0.0], at])
+    return v, ctf, atf
+
+
+def test_torque_factor_is_true_over_assumed_inertia():
+    v, ct, at = torque_window(high_count=20, true_over_assumed=1.3, low_trq_high_acc=1)
+    m = metrics(list(v), list(v), None, None, list(ct), list(at))
+    # 20 samples above the 80th percentile, one of them below 5 % command torque
+    assert m.high_count == 19
+    assert m.torque_factor == pytest.approx(1.3)
+    assert m.max_abs_acc == pytest.approx(1000.0)
+
+
+def test_torque_factor_undefined_below_min_high_count():
+    v, ct, at = torque_window(high_count=10, low_trq_high_acc=1)
+    m = metrics(list(v), list(v), None, None, list(ct), list(at))
+    assert m.high_count == 9
+    assert math.isnan(m.torque_factor)
+    assert m.finite
+
+
+def test_percentile_80_selects_top_fifth_with_decelerations():
+    # |a| = 10, 20, ..., 100 (signs alternate); percentile80 of 10 values = 82 (linear
+    # interpolation at index 7.2); samples above it: |a| = 90 and 100
+    a = np.array([10, -20, 30, -40, 50, -60, 70, -80, 90, -100], dtype=float)
+    v = np.concatenate([[0.0], np.cumsum(a * DT)])
+    ct = np.concatenate([[0.0], np.where(np.abs(a) > 82, 10.0 * np.sign(a), 50.0)])
+    at = np.concatenate([[0.0], np.where(np.abs(a) > 82, 20.0 * np.sign(a), 1.0)])
+    m = metrics(list(v), list(v), None, None, list(ct), list(at),
+                config=TunerConfig(min_high_count=2))
+    assert m.high_count == 2
+    assert m.torque_factor == pytest.approx(2.0)
+
+
+def test_sigma_trq_and_sigma_vel_are_population_std():
+    ct = [12, 8, 12, 8, 12, 8]
+    at = [10] * 6
+    m = metrics([5, 5, 5, 5, 5, 5], [2, 8, 2, 8, 2, 8], None, None, ct, at)
+    assert m.sigma_trq == pytest.approx(2.0)      # CmdTrq - ActTrq = +-2 about 0
+    assert m.sigma_vel == pytest.approx(3.0)      # e = +-3 about 0
+
+
+def test_max_abs_acc_in_mm_per_s2():
+    # +10 mm/s in one 0.1 s sample = 100 mm/s^2; -15 mm/s = -150 mm/s^2
+    m = metrics([0.0] * 5, [0, 10, 10, -5, -5])
+    assert m.max_abs_acc == pytest.approx(150.0)
+
+
+def test_asymmetry_is_largest_sag_against_steady_command():
+    cv = [600] * 8 + [500, 500]
+    av = [600, 600, 600, 600, 600, 560, 600, 600, 500, 500]
+    # the 40 mm/s sag at t = 5 counts; the 100 mm/s drop at t = 8 follows a falling command
+    assert metrics(cv, av).asymmetry == pytest.approx(40.0 / 600.0)
+
+
+def test_asymmetry_negative_direction_and_low_command_ignored():
+    cv = [-600] * 6 + [-100] * 4
+    av = [-600, -600, -550, -600, -600, -600, -100, -100, -40, -100]
+    # sag toward zero at t = 2: 50 mm/s; the 60 mm/s sag at t = 8 is below half the peak command
+    assert metrics(cv, av).asymmetry == pytest.approx(50.0 / 600.0)
+    assert metrics([0.0] * 4, [0, -5, 5, 0]).asymmetry == 0.0
+
+
+def test_non_finite_sample_makes_window_not_finite():
+    m = metrics([1, 2, 3, 4], [1, 2, math.nan, 4])
+    assert not m.finite
+    m = metrics([1, 2, 3, 4], [1, 2, 3, 4], None, None, [0, 0, math.inf, 0], None)
+    assert not m.finite
+    assert metrics([1, 2, 3, 4], [1, 2, 3, 4]).finite
+
+
+def test_window_metrics_rejects_unequal_lengths():
+    with pytest.raises(ValueError, match="one length"):
+        window_metrics([1, 2, 3], [1, 2], [1, 2, 3], [1, 2, 3], [1, 2, 3], [1, 2, 3], DT, CFG)
+
+
+def test_preprocess_lowpass_and_moving_average_by_hand():
+    # tau = dt: alpha = 0.5; x = 0, 2, 2, 2 -> y = 0, 1, 1.5, 1.75
+    lp = TunerConfig(lowpass_tau_s=0.1)
+    assert preprocess(np.array([0.0, 2, 2, 2]), lp) == pytest.approx([0, 1, 1.5, 1.75])
+    # then a 2-sample moving average: 0, 0.5, 1.25, 1.625
+    both = TunerConfig(lowpass_tau_s=0.1, moving_average_n=2)
+    assert preprocess(np.array([0.0, 2, 2, 2]), both) == pytest.approx([0, 0.5, 1.25, 1.625])
+    # moving average alone, length 3, growing at the start: 3, 4.5, 6, 9
+    ma = TunerConfig(moving_average_n=3)
+    assert preprocess(np.array([3.0, 6, 9, 12]), ma) == pytest.approx([3, 4.5, 6, 9])
+    off = np.array([1.0, -2.0, 3.0])
+    assert np.array_equal(preprocess(off, CFG), off)
+
+
+# ---- fixed-memory evaluator == reference ---------------------------------------------------
+
+values = st.one_of(
+    st.floats(-1000, 1000, allow_nan=False),
+    st.sampled_from([0.0, 1.0, -1.0, 5.0, 400.0]),   # ties and exact zeros
+)
+
+
+@st.composite
+def windows(draw):
+    n = draw(st.integers(3, 40))
+    rows = [draw(st.lists(values, min_size=n, max_size=n)) for _ in range(6)]
+    if draw(st.booleans()) and draw(st.booleans()):
+        r, t = draw(st.integers(0, 5)), draw(st.integers(0, n - 1))
+        rows[r][t] = draw(st.sampled_from([math.nan, math.inf, -math.inf]))
+    deadband = draw(st.sampled_from([0.0, 0.5, 10.0]))
+    min_count = draw(st.integers(1, 5))
+    return np.array(rows, dtype=float), deadband, min_count
+
+
+@settings(max_examples=150, deadline=None)
+@given(windows())
+def test_evaluator_agrees_with_reference(w):
+    rows, deadband, min_count = w
+    cfg = TunerConfig(window_n=rows.shape[1], zcr_deadband=deadband, min_high_count=min_count)
+    ev = WindowEvaluator(cfg)
+    ev.signals[:] = rows
+    rec = MetricsRecord()
+    ev.evaluate(rec)
+    ref = window_metrics(*rows, cfg.dt_s, cfg)
+    got = rec.snapshot()
+    assert got.finite == ref.finite
+    if not ref.finite:
+        return                      # a non-finite window is never used: only the flag matters
+    assert got.high_count == ref.high_count
+    for name in ("mae_vel", "mae_pos", "zcr", "sigma_trq", "sigma_vel", "max_abs_acc",
+                 "asymmetry", "torque_factor"):
+        a, b = getattr(got, name), getattr(ref, name)
+        if math.isnan(b):
+            assert math.isnan(a), name
+        else:
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-9), name
