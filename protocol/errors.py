@@ -105,4 +105,14 @@ class SdoTimeoutError(ProtocolError):
 
 
 class PdoError(ProtocolError):
-    """A PDO could not be packed or unpacked (unknown number, frame too short, PDO not valid)."""
+    """A PDO could not be packed or applied.
+
+    ``emcy_code`` is the EMCY code a device should report (0x8210 PDO length error, 0 when
+    none applies); ``aborts`` the SdoAbortErrors of mapped objects that refused a value.
+    """
+
+    def __init__(self, message: str, *, emcy_code: int = 0,
+                 aborts: "tuple[SdoAbortError, ...]" = ()) -> None:
+        super().__init__(message)
+        self.emcy_code = emcy_code
+        self.aborts = tuple(aborts)
