@@ -1,0 +1,265 @@
+"""The decision rules (eqs. 6-18, sections 3.5-3.6, 4.3) on hand-made metrics, with
+expected values worked out by hand against a hand-made table, plus property tests."""
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_py.config import TunerConfig
+from firmware_py.decide import Regime, decide
+from firmware_py.errors import TunerError
+from firmware_py.metrics import WindowMetrics
+from firmware_py.params import ParamLimits, TunerParams
+from firmware_py.tables import TRQ_FILT, StiffnessTable
+
+# hand-made table: pos = 5 R, spd = 10 R, int = 200 - 9 R, trq = 2.1 - 0.1 R
+ROWS = [(r, 5.0 * r, 10.0 * r, 200.0 - 9.0 * r, round(2.1 - 0.1 * r, 2)) for r in range(1, 21)]
+T = StiffnessTable(ROWS, "hand-made")
+CFG = TunerConfig()
+PROP = TunerConfig(strategy="proportional")
+
+
+def M(**kw) -> WindowMetrics:
+    """A quiet window (hold) with fields overridden."""
+    base = dict(mae_vel=1.0, mae_pos=0.5, torque_factor=math.nan, high_count=0, zcr=0.05,
+                sigma_trq=1.0, sigma_vel=1.0, max_abs_acc=10.0, asymmetry=0.0, finite=True)
+    base.update(kw)
+    return WindowMetrics(**base)
+
+
+def D(m, p=None, cfg=CFG, table=T):
+    return decide(m, p or TunerParams(), cfg, table)
+
+
+def test_quiet_window_holds_and_changes_nothing():
+    d = D(M())
+    assert d.regime == Regime.HOLD
+    assert (d.g_factor, d.i_factor, d.inertia_factor) == (1.0, 1.0, 1.0)
+    assert d.params_after == TunerParams() and not d.changed
+    assert d.rules_fired == ("eq5_undefined",)
+    assert "changed: nothing" in d.explain()
+
+
+def test_non_finite_window_holds_with_error_id_and_no_change():
+    d = D(M(finite=False, zcr=0.9, mae_vel=100.0, torque_factor=1.4, sigma_trq=9.0,
+            max_abs_acc=1e4))
+    assert d.regime == Regime.ERROR
+    assert d.error_id == TunerError.NONFINITE_WINDOW
+    assert d.params_after == d.params_before == TunerParams()
+    assert d.rules_fired == ("s36_nonfinite",)
+
+
+@pytest.mark.parametrize("tf, inertia", [(1.3, 130.0), (1.5, 150.0), (2.0, 150.0),
+                                         (0.5, 50.0), (0.2, 50.0), (0.9, 90.0)])
+def test_eq6_inertia_bounded_update(tf, inertia):
+    d = D(M(torque_factor=tf, high_count=50))
+    assert d.params_after.inertia_ratio_pct == pytest.approx(inertia)
+    assert "eq6_inertia" in d.rules_fired
+
+
+@pytest.mark.parametrize("asym, tf, inertia", [
+    (0.05, math.nan, 100.0),   # exactly at threshold: no boost
+    (0.10, math.nan, 110.0),   # (0.10 - 0.05) * 2 = +10 %
+    (0.50, math.nan, 120.0),   # boost capped at +20 %
+    (0.50, 1.4, 150.0),        # 1.4 * 1.2 = 1.68, clamped to the eq. 6 bound 1.5
+])
+def test_asymmetry_scales_inertia_up_by_at_most_20_percent(asym, tf, inertia):
+    d = D(M(asymmetry=asym, torque_factor=tf))
+    assert d.params_after.inertia_ratio_pct == pytest.approx(inertia)
+    assert ("s43_asymmetry" in d.rules_fired) == (asym > 0.05)
+
+
+def test_eq7_zcr_exactly_at_threshold_is_not_oscillation():
+    assert D(M(zcr=0.10)).regime == Regime.HOLD
+
+
+def test_eq7_oscillation_lowers_level_by_two_and_maps_table():
+    d = D(M(zcr=0.15))
+    assert d.regime == Regime.OSCILLATION
+    assert d.g_factor == pytest.approx(0.95)          # eq. 15: 1 - (0.15 - 0.10)
+    assert d.i_factor == pytest.approx(1.10)          # eq. 16: 1 + 2 (0.15 - 0.10)
+    a = d.params_after
+    assert a.stiffness == 8
+    # eq. 9 at R = 8 of the hand-made table: 40 /s, 80 Hz, 128 ms, 1.3 ms
+    assert (a.pos_gain1, a.spd_gain1, a.spd_int1) == (40.0, 80.0, 128.0)
+    assert a.pos_gain2 == pytest.approx(30.0 * 40.0 / 50.0)   # eqs. 10-11: 24
+    assert a.spd_gain2 == pytest.approx(50.0 * 80.0 / 75.0)   # 53.33
+    assert a.spd_int2 == pytest.approx(1.5 * 128.0)           # eq. 12: 192
+    assert a.trq_filt1 == pytest.approx(1.3 + 0.1)            # table + 1 step
+    assert a.trq_filt2 == pytest.approx(0.5 + (1.4 - 0.5))    # moves with filter 1
+    assert a.pos_cmd_filter == 0.0
+    assert {"eq7_oscillation", "eq9_table", "eq10_11_gain2", "eq12_spd_int2",
+            "s43_trq_filter_osc"} <= set(d.rules_fired)
+
+
+def test_eq15_16_factors_saturate():
+    d = D(M(zcr=0.5))
+    assert d.g_factor == pytest.approx(0.80)   # max(0.80, 0.6)
+    assert d.i_factor == pytest.approx(1.30)   # min(1.30, 1.8)
+
+
+def test_oscillation_is_checked_before_tracking():
+    d = D(M(zcr=0.2, mae_vel=50.0, mae_pos=20.0))
+    assert d.regime == Regime.OSCILLATION and d.params_after.stiffness == 8
+
+
+def test_eq8_mae_exactly_at_thresholds_is_hold():
+    assert D(M(mae_vel=5.0, mae_pos=2.0)).regime == Regime.HOLD
+
+
+@pytest.mark.parametrize("mae_vel, mae_pos, g, i", [
+    (15.0, 0.0, 1.20, 0.80),     # e = 10
+    (5.5, 4.0, 1.04, 0.96),      # e = max(2.0, 0.5) = 2
+    (100.0, 0.0, 1.30, 0.70),    # e = 95: both saturate
+    (5.0, 2.5, 1.01, 0.99),      # position alone triggers, e = 0.5
+])
+def test_eq8_17_18_tracking_factors(mae_vel, mae_pos, g, i):
+    d = D(M(mae_vel=mae_vel, mae_pos=mae_pos))
+    assert d.regime == Regime.TRACKING
+    assert d.g_factor == pytest.approx(g)
+    assert d.i_factor == pytest.approx(i)
+    assert d.params_after.stiffness == 12
+    assert d.params_after.spd_gain1 == 120.0      # table at R = 12
+
+
+@pytest.mark.parametrize("level, zcr, mae_vel, expected", [
+    (1, 0.5, 0.0, 1), (2, 0.5, 0.0, 1), (3, 0.5, 0.0, 1),
+    (19, 0.0, 50.0, 20), (20, 0.0, 50.0, 20), (18, 0.0, 50.0, 20),
+])
+def test_level_stays_in_1_to_20(level, zcr, mae_vel, expected):
+    d = D(M(zcr=zcr, mae_vel=mae_vel), TunerParams(stiffness=level))
+    assert d.params_after.stiffness == expected
+    assert ("level_saturated" in d.rules_fired) == (level + (2 if mae_vel else -2)
+                                                    not in range(1, 21))
+
+
+def test_proportional_strategy_scales_gains():
+    d = D(M(zcr=0.15), cfg=PROP)
+    a = d.params_after
+    assert a.pos_gain1 == pytest.approx(50.0 * 0.95)
+    assert a.spd_gain1 == pytest.approx(75.0 * 0.95)
+    assert a.spd_int1 == pytest.approx(50.0 * 1.10)
+    assert a.pos_gain2 == pytest.approx(30.0 * 0.95)          # lambda_pos = g
+    assert a.spd_gain2 == pytest.approx(50.0 * 0.95)
+    assert a.spd_int2 == pytest.approx(1.5 * 55.0)
+    assert a.trq_filt1 == pytest.approx(0.6)                  # current + 1 step, cap 1.5
+    assert a.stiffness == 8
+    assert "s43_proportional" in d.rules_fired and "s43_envelope" not in d.rules_fired
+
+
+def test_proportional_strategy_clamps_to_table_envelope():
+    p = TunerParams(spd_gain1=190.0, pos_gain1=90.0, spd_int1=25.0)
+    d = D(M(mae_vel=100.0), p, cfg=PROP)        # g = 1.3, i = 0.7
+    a = d.params_after
+    assert a.spd_gain1 == 200.0                 # 247 -> table max 200
+    assert a.pos_gain1 == 100.0                 # 117 -> table max 100
+    assert a.spd_int1 == 20.0                   # 17.5 -> table min 20
+    assert a.spd_gain2 == pytest.approx(50.0 * 200.0 / 190.0)
+    assert "s43_envelope" in d.rules_fired
+
+
+def test_sigma_trq_raises_torque_filter_one_step_at_threshold_plus():
+    assert D(M(sigma_trq=3.0)).params_after.trq_filt1 == 0.5
+    d = D(M(sigma_trq=3.01))
+    assert d.params_after.trq_filt1 == pytest.approx(0.6)
+    assert d.params_after.trq_filt2 == pytest.approx(0.6)
+    assert d.regime == Regime.HOLD and "s36_sigma_trq" in d.rules_fired
+
+
+def test_torque_filter_capped_at_table_plus_two_steps():
+    # R = 10: table 1.1 ms, cap 1.3 ms; current 1.3 + 1 step would be 1.4
+    d = D(M(sigma_trq=5.0), TunerParams(trq_filt1=1.3))
+    assert d.params_after.trq_filt1 == pytest.approx(1.3)
+    assert "s36_trq_filter_cap" in d.rules_fired
+    # oscillation + sigma at R 10 -> 8: table 1.3 + 2 steps = 1.5, exactly the cap
+    d = D(M(zcr=0.3, sigma_trq=5.0))
+    assert d.params_after.trq_filt1 == pytest.approx(1.5)
+
+
+def test_eq14_acceleration_limit_raises_position_command_filter():
+    assert D(M(max_abs_acc=50.0)).params_after.pos_cmd_filter == 0.0
+    d = D(M(max_abs_acc=50.5), TunerParams(pos_cmd_filter=2.0))
+    assert d.params_after.pos_cmd_filter == 3.0
+    assert "eq14_acc_limit" in d.rules_fired
+
+
+def test_outputs_clamped_to_drive_limits():
+    p = TunerParams(pos_gain2=2990.0, inertia_ratio_pct=9000.0)
+    d = D(M(mae_vel=50.0, torque_factor=1.5), p)      # R 10 -> 12: lambda_pos = 60 / 50
+    assert d.params_after.pos_gain2 == 3000.0
+    assert d.params_after.inertia_ratio_pct == 10000.0
+    assert "s36_clamp" in d.rules_fired
+    lim = ParamLimits(pos_cmd_filter_max=1.5)
+    d = D(M(max_abs_acc=99.0), TunerParams(pos_cmd_filter=1.0), cfg=TunerConfig(limits=lim))
+    assert d.params_after.pos_cmd_filter == 1.5
+
+
+def test_decide_without_table_uses_packaged_table(table):
+    m = M(zcr=0.2)
+    assert decide(m, TunerParams(), CFG).params_after == decide(m, TunerParams(), CFG,
+                                                                 table).params_after
+
+
+def test_explain_names_regime_rules_and_changes():
+    text = D(M(zcr=0.15, torque_factor=1.3, high_count=40)).explain()
+    assert "regime OSCILLATION" in text
+    assert "eq7_oscillation" in text and "eq6_inertia" in text
+    assert "stiffness 10 -> 8" in text and "inertia_ratio_pct 100 -> 130" in text
+
+
+# ---- properties -----------------------------------------------------------------------------
+
+metric_floats = st.floats(0.0, 1e6, allow_nan=False)
+
+
+@st.composite
+def cases(draw):
+    m = WindowMetrics(
+        mae_vel=draw(metric_floats), mae_pos=draw(metric_floats),
+        torque_factor=draw(st.one_of(st.just(math.nan), st.floats(0.0, 100.0))),
+        high_count=draw(st.integers(0, 1000)), zcr=draw(st.floats(0.0, 1.0)),
+        sigma_trq=draw(metric_floats), sigma_vel=draw(metric_floats),
+        max_abs_acc=draw(metric_floats), asymmetry=draw(st.floats(0.0, 10.0)), finite=True)
+    lim = ParamLimits()
+    p = TunerParams(
+        inertia_ratio_pct=draw(st.floats(lim.inertia_ratio_pct_min, lim.inertia_ratio_pct_max)),
+        pos_gain1=draw(st.floats(lim.pos_gain_min, lim.pos_gain_max)),
+        spd_gain1=draw(st.floats(lim.spd_gain_min, lim.spd_gain_max)),
+        spd_int1=draw(st.floats(lim.spd_int_min, lim.spd_int_max)),
+        trq_filt1=draw(st.floats(lim.trq_filt_min, lim.trq_filt_max)),
+        pos_gain2=draw(st.floats(lim.pos_gain_min, lim.pos_gain_max)),
+        spd_gain2=draw(st.floats(lim.spd_gain_min, lim.spd_gain_max)),
+        spd_int2=draw(st.floats(lim.spd_int_min, lim.spd_int_max)),
+        trq_filt2=draw(st.floats(lim.trq_filt_min, lim.trq_filt_max)),
+        pos_cmd_filter=draw(st.floats(lim.pos_cmd_filter_min, lim.pos_cmd_filter_max)),
+        stiffness=draw(st.integers(lim.stiffness_min, lim.stiffness_max)))
+    strategy = draw(st.sampled_from(["table", "proportional"]))
+    return m, p, strategy
+
+
+@settings(max_examples=300, deadline=None)
+@given(case=cases())
+def test_property_outputs_within_limits_and_bounds(case, table):
+    m, p, strategy = case
+    cfg = TunerConfig(strategy=strategy)
+    d = decide(m, p, cfg, table)
+    a = d.params_after
+    lim = cfg.limits
+    assert lim.violations(a) == []
+    assert 1 <= a.stiffness <= 20
+    if p.inertia_ratio_pct > 0 and a.inertia_ratio_pct < lim.inertia_ratio_pct_max:
+        ratio = a.inertia_ratio_pct / p.inertia_ratio_pct
+        assert 0.5 - 1e-12 <= ratio <= 1.5 + 1e-12
+    if d.regime == Regime.OSCILLATION:
+        assert 0.80 <= d.g_factor <= 1.0 and 1.0 <= d.i_factor <= 1.30
+    elif d.regime == Regime.TRACKING:
+        assert 1.0 <= d.g_factor <= 1.30 and 0.70 <= d.i_factor <= 1.0
+    else:
+        assert d.regime == Regime.HOLD and d.g_factor == d.i_factor == 1.0
+        assert (a.pos_gain1, a.spd_gain1, a.spd_int1) == (p.pos_gain1, p.spd_gain1, p.spd_int1)
+        assert a.stiffness == p.stiffness
+    cap = table.value(TRQ_FILT, a.stiffness) + 2 * cfg.trq_filt_step_ms
+    assert a.trq_filt1 <= cap + 1e-12
+    assert abs(a.stiffness - p.stiffness) in (0, 1, 2)
