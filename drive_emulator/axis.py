@@ -82,6 +82,7 @@ class ServoAxis:
         self._integ = 0.0
         self._tf = 0.0
         self._tm = 0.0
+        self._tl_prev = 0.0
         self._t_dem = 0.0
         self._vcmd = 0.0
         self._still_steps = 0
@@ -111,6 +112,9 @@ class ServoAxis:
         self._noise_trq: list[float] = []
         self._apply_params(params)
         self._log_countdown = self._log_steps()
+        self._sum_af = 0.0
+        self._sum_trq = 0.0
+        self._n_in_period = 0
 
     # ------------------------------------------------------------------ configuration
     def _build_plant_coefficients(self) -> None:
@@ -164,6 +168,7 @@ class ServoAxis:
         self._cog_n = float(d.cogging_cycles_per_rev)
         self._noise_nm = d.noise_pct / 100.0 * self._rated
         self._trq_noise_pct = p.sensor.torque_noise_pct
+        self._delay1 = p.drive.computation_delay_cycles == 1
 
     def _log_steps(self) -> int:
         return max(1, int(round(self.log_period_ms / 1000.0 / self.servo_dt_s)))
@@ -319,6 +324,7 @@ class ServoAxis:
         self._integ = 0.0
         self._tf = 0.0
         self._tm = 0.0
+        self._tl_prev = 0.0
         self._t_dem = 0.0
         self._vcmd = 0.0
         self._still_steps = 0
@@ -483,6 +489,9 @@ class ServoAxis:
         log_append = log.append
         log_steps = self._log_steps()
         countdown = self._log_countdown
+        sum_af = self._sum_af
+        sum_trq = self._sum_trq
+        n_in_period = self._n_in_period
         status = self.statusword_provider
         param_set = self.param_set
         th, wm, de, wl = self._th, self._wm, self._de, self._wl
@@ -494,6 +503,8 @@ class ServoAxis:
         integ = self._integ
         tf = self._tf
         tm = self._tm
+        tl_prev = self._tl_prev
+        delay1 = self._delay1
         t_dem = self._t_dem
         vcmd = self._vcmd
         still = self._still_steps
@@ -564,6 +575,7 @@ class ServoAxis:
                 t_dem = 0.0
                 tf = 0.0
                 tm = 0.0
+                tl_prev = 0.0
                 integ = 0.0
                 limited = False
             else:
@@ -592,6 +604,8 @@ class ServoAxis:
                 else:
                     tl = tf
                     limited = False
+                if delay1:
+                    tl, tl_prev = tl_prev, tl
                 tm += k_cur * (tl - tm)
             # ---- disturbances (held over the step)
             s = wl * inv_w_eps
@@ -629,10 +643,21 @@ class ServoAxis:
                 self.overspeed = True
             # ---- 100 ms log
             countdown -= 1
+            sum_af += af
+            sum_trq += act_trq
+            n_in_period += 1
             if countdown <= 0:
-                countdown = log_steps
+                # torques are the means over the log period (velocities and positions are
+                # instantaneous): the samples then carry the period's impulse, which is what
+                # the tuner's eq. 5 compares, and a ringing mode averages out of them
+                inv_n = 1.0 / n_in_period
                 log_append(int(round(steps * dt * 1000.0)), vf, vel_fb, pf, pos_fb,
-                           af * cmdtrq_per_acc, act_trq, fe, status(), param_set)
+                           sum_af * inv_n * cmdtrq_per_acc, sum_trq * inv_n, fe, status(),
+                           param_set)
+                countdown = log_steps
+                sum_af = 0.0
+                sum_trq = 0.0
+                n_in_period = 0
         # write the state back
         self._th, self._wm, self._de, self._wl = th, wm, de, wl
         self._counts = counts
@@ -643,6 +668,7 @@ class ServoAxis:
         self._integ = integ
         self._tf = tf
         self._tm = tm
+        self._tl_prev = tl_prev
         self._t_dem = t_dem
         self._vcmd = vcmd
         self._still_steps = still
@@ -652,4 +678,7 @@ class ServoAxis:
         self._steps = steps
         self._fe_steps = fe_steps
         self._log_countdown = countdown
+        self._sum_af = sum_af
+        self._sum_trq = sum_trq
+        self._n_in_period = n_in_period
         return done

@@ -62,15 +62,15 @@ class LoadParams:
     | field | unit | default | meaning |
     |---|---|---|---|
     | inertia_ratio_pct | % | 90 | true load inertia / rotor inertia, referred to the motor |
-    | resonance_hz | Hz | 250 | free two-mass resonance sqrt(K (1/J_m + 1/J_l)) / 2 pi; 0 = rigid |
-    | damping_ratio | - | 0.03 | damping ratio of that mode (spring damper c = 2 zeta sqrt(K J_red)) |
+    | resonance_hz | Hz | 160 | free two-mass resonance sqrt(K (1/J_m + 1/J_l)) / 2 pi; 0 = rigid |
+    | damping_ratio | - | 0.048 | damping ratio of that mode (spring damper c = 2 zeta sqrt(K J_red)) |
     | coulomb_friction_nm | N m | 0.006 | load-side dry friction |
     | viscous_friction_nm_s_per_rad | N m s/rad | 2e-5 | load-side viscous friction (motor speed) |
     """
 
     inertia_ratio_pct: float = 90.0
-    resonance_hz: float = 250.0
-    damping_ratio: float = 0.03
+    resonance_hz: float = 160.0
+    damping_ratio: float = 0.048
     coulomb_friction_nm: float = 0.006
     viscous_friction_nm_s_per_rad: float = 2.0e-5
 
@@ -84,18 +84,18 @@ class DisturbanceParams:
     | bump_positions_mm | mm | 1000, 2000, 5000, 9500 | centres of extra friction (paper's spikes) |
     | bump_torque_pct | % rated | 10 | peak extra friction at a bump centre |
     | bump_width_mm | mm | 40 | full width of a raised-cosine bump |
-    | cogging_pct | % rated | 1 | amplitude of the sinusoidal cogging torque |
+    | cogging_pct | % rated | 0.3 | amplitude of the sinusoidal cogging torque |
     | cogging_cycles_per_rev | 1/rev | 10 | cogging periods per motor revolution |
-    | noise_pct | % rated | 0.5 | standard deviation of white load torque per servo step |
+    | noise_pct | % rated | 0.8 | standard deviation of white load torque per servo step |
     | seed | - | 1 | seed of the noise generator |
     """
 
     bump_positions_mm: tuple[float, ...] = (1000.0, 2000.0, 5000.0, 9500.0)
     bump_torque_pct: float = 10.0
     bump_width_mm: float = 40.0
-    cogging_pct: float = 1.0
+    cogging_pct: float = 0.3
     cogging_cycles_per_rev: int = 10
-    noise_pct: float = 0.5
+    noise_pct: float = 0.8
     seed: int = 1
 
 
@@ -117,10 +117,18 @@ class SensorParams:
 
 @dataclass(frozen=True, slots=True)
 class DriveHwParams:
-    """Drive hardware: servo (control) rate and the over-speed trip level."""
+    """Drive hardware.
+
+    | field | unit | default | meaning |
+    |---|---|---|---|
+    | servo_rate_hz | Hz | 2000 | control (and simulation) rate |
+    | overspeed_rpm | rpm | 6000 | over-speed trip level (0x8400) |
+    | computation_delay_cycles | cycles | 1 | torque computed in one cycle is applied in the next (0 or 1) |
+    """
 
     servo_rate_hz: float = 2000.0
     overspeed_rpm: float = 6000.0
+    computation_delay_cycles: int = 1
 
 
 _SECTIONS: dict[str, type] = {
@@ -331,4 +339,6 @@ def _validate(p: Plant) -> None:
            s.velocity_filter_hz)
     _check("sensor.torque_noise_pct", s.torque_noise_pct >= 0, "must be >= 0",
            s.torque_noise_pct)
+    _check("drive.computation_delay_cycles", dr.computation_delay_cycles in (0, 1),
+           "must be 0 or 1", dr.computation_delay_cycles)
     _check("drive.overspeed_rpm", dr.overspeed_rpm > 0, "must be > 0", dr.overspeed_rpm)

@@ -3,11 +3,12 @@
 Positions are relative to where the program starts (the command position at start = 0 mm).
 
 1. constant speed: 0 -> stroke at speed1, dwell, back to 0, dwell, repeating (paper scenario 1)
-2. variable speed: the stroke is cut into five equal sections run at speed1, speed2, speed1,
-   speed2, speed1 (400/600/400/600/400 mm/s over 0-2000-4000-6000-8000-10000 mm by default, so
-   the paper's 600 mm/s plateau between 7000 and 8000 mm and its 400 mm/s sections at 1000-2000
-   and 8500-9500 mm are where the paper saw them); each speed change is a ramp centred on the
-   section boundary; the same sections on the way back (paper scenario 2)
+2. variable speed: the stroke is cut into five sections run at speed1, speed2, speed1, speed2,
+   speed1, starting at 0, 22, 42, 62 and 82 % of the stroke (400/600/400/600/400 mm/s over
+   0-2200-4200-6200-8200-10000 mm by default, so the paper's 600 mm/s plateau between 7000 and
+   8000 mm and its 400 mm/s sections at 1000-2000 and 8500-9500 mm are where the paper saw them,
+   and no speed change sits on a default friction bump); each speed change is a ramp centred on
+   the section boundary; on the way back the positions meet the same speeds
 3. point-to-point: 0 -> step_mm, dwell, back to 0, dwell, repeating (trapezoid, or triangle if the
    step is too short to reach speed1), for step responses
 
@@ -22,6 +23,8 @@ import math
 from dataclasses import dataclass
 
 DEFAULT_ACCEL_MM_S2 = 1600.0
+#: program 2: where the speed sections start, as fractions of the stroke (see module doc)
+_VARIABLE_SPEED_STARTS = (0.0, 0.22, 0.42, 0.62, 0.82)
 
 
 class ProgramError(ValueError):
@@ -163,10 +166,13 @@ def make_program(cfg: TestRunConfig) -> _Profile:
         L = cfg.stroke_mm
         speeds = [cfg.speed1_mm_s, cfg.speed2_mm_s, cfg.speed1_mm_s, cfg.speed2_mm_s,
                   cfg.speed1_mm_s]
-        fwd_sections = [(i * L / 5, v) for i, v in enumerate(speeds)]
+        fwd_sections = [(f * L, v) for f, v in zip(_VARIABLE_SPEED_STARTS, speeds)]
         move = _pieces_for_path(L, fwd_sections, a, "stroke_mm")
-        # symmetric schedule: the way back meets the same speeds at the same positions
-        back = move
+        # the way back meets the same speeds at the same positions
+        bounds = [st for st, _ in fwd_sections[1:]]
+        back_sections = [(0.0, speeds[-1])] + [(L - b, v) for b, v in
+                                               zip(reversed(bounds), reversed(speeds[:-1]))]
+        back = _pieces_for_path(L, back_sections, a, "stroke_mm")
         length = L
     else:
         move = _single_move(cfg.step_mm, cfg.speed1_mm_s, a)
