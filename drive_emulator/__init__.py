@@ -1,1 +1,11 @@
-"""drive_emulator package."""
+"""The emulated 400 W servo drive: physics (``axis``, ``plant``) behind a CANopen CiA 402 device.
+
+``DriveEmulator(bus, node_id=1, plant=Plant.default(), timing="sync", seed=1)`` is the device;
+``build_dictionary(node_id)`` its object dictionary (for EDS export).
+"""
+
+from drive_emulator.device import DeviceConfigError, DeviceError, DriveEmulator
+from drive_emulator.dictionary import build_dictionary
+from drive_emulator.plant import Plant
+
+__all__ = ["DeviceConfigError", "DeviceError", "DriveEmulator", "Plant", "build_dictionary"]

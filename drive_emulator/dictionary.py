@@ -1,0 +1,276 @@
+"""The emulated drive's object dictionary: every object the device answers, with units.
+
+``build_dictionary(node_id)`` returns a fresh :class:`protocol.od.ObjectDictionary` holding
+the objects below with their factory values. The device (``drive_emulator.device``) adds the
+live behaviour (read providers and write hooks); ``servotune eds`` exports this same table.
+
+User units on the bus (CiA 402 leaves them to the manufacturer; this drive uses):
+
+=================  =========================================  ==========================
+quantity           unit on the bus                            objects
+=================  =========================================  ==========================
+position           um (0.001 mm) of linear travel             0x6062 0x6064 0x607A 0x60F4
+                                                              0x6065
+position internal  encoder counts (2^20 per motor revolution) 0x6063
+velocity           um/s                                       0x606B 0x606C 0x60FF 0x6081
+acceleration       um/s^2                                     0x6083 0x6084 0x6085
+torque             per mille of rated torque (1.27 N m)       0x6071 0x6072 0x6074 0x6077
+=================  =========================================  ==========================
+
+Manufacturer objects: drive parameters 0x3003..0x3222 (from ``params.PARAMETERS``, raw units,
+``engineering = raw * scale``), parameter staging 0x3FFF, test run 0x2E00, log 0x2F10.
+"""
+
+from __future__ import annotations
+
+from protocol.cobid import (check_node_id, emcy_cobid, rpdo_cobid, sdo_rx_cobid, sdo_tx_cobid,
+                            tpdo_cobid)
+from protocol.od import Access, DataType, ObjectDictionary, ObjectType, OdEntry
+from protocol.pdo import add_pdo_objects, set_default_mapping
+
+from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS
+from drive_emulator.programs import TestRunConfig
+
+U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
+I8, I16, I32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32
+RO, RW, WO, CONST = Access.RO, Access.RW, Access.WO, Access.CONST
+
+# --- identity (0x1018) and device type (0x1000) -----------------------------------------
+VENDOR_ID = 0x00000A5E          # no CiA-assigned vendor id: a private value, documented
+PRODUCT_CODE = 0x00000400       # "400 W"
+REVISION = 0x00010000           # 1.0
+DEVICE_TYPE = 0x00020192        # CiA 402 (0x0192), additional information 0x0002 = servo drive
+
+# --- manufacturer objects ---------------------------------------------------------------
+STAGING_INDEX = 0x3FFF
+TEST_RUN_INDEX = 0x2E00
+LOG_INDEX = 0x2F10
+SAVE_INDEX = 0x1010
+LOAD_INDEX = 0x1011
+SAVE_SIGNATURE = 0x65766173     # "save" in little-endian ASCII (CiA 301)
+LOAD_SIGNATURE = 0x64616F6C     # "load"
+TEST_RUN_MODE = -1              # manufacturer mode of operation: built-in test-run program
+
+LOG_MAX_PER_READ = 200          # records per DOMAIN upload, upper limit of 0x2F10:05
+
+# --- CiA 402 modes this drive supports (0x6502 bits) -------------------------------------
+MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST = 1, 3, 8, 9, 10
+SUPPORTED_MODES = (MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST, TEST_RUN_MODE)
+# bit 0 PP, bit 2 PV, bit 7 CSP, bit 8 CSV, bit 9 CST; bit 16 (manufacturer range 16..31):
+# the test-run mode -1.
+SUPPORTED_DRIVE_MODES = (1 << 0) | (1 << 2) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 16)
+
+# --- default PDO mapping (index, subindex, bits) ------------------------------------------
+# TPDO1: state, event driven (on change of the statusword or mode display, at most every
+# 10 ms, and at least every 100 ms). TPDO2/3: live monitoring every 10th SYNC (= 100 ms at the
+# default 10 ms cycle), so a lock-step master that sends a SYNC per cycle gets 10 frames/s each.
+DEFAULT_TPDOS = (
+    (1, ((0x6041, 0, 16), (0x6061, 0, 8)), 255, 100, 100),
+    (2, ((0x6064, 0, 32), (0x606C, 0, 32)), 10, 0, 0),
+    (3, ((0x6077, 0, 16), (0x6074, 0, 16), (0x60F4, 0, 32)), 10, 0, 0),
+)
+# (n, mapping, transmission type, inhibit time [100 us], event timer [ms])
+DEFAULT_RPDOS = (
+    (1, ((0x6040, 0, 16), (0x6060, 0, 8)), 255),
+    (2, ((0x607A, 0, 32),), 1),
+    (3, ((0x60FF, 0, 32),), 1),
+)
+# RPDO1 applies at reception; RPDO2/3 (set-points) at the next SYNC (synchronous type 1).
+N_PDOS = 4
+MAX_PDO_ENTRIES = 8
+
+
+def _var(index: int, name: str, data_type: DataType, access: Access, default: object, *,
+         sub: int = 0, lo: object = None, hi: object = None, unit: str = "", scale: float = 1.0,
+         pdo: bool = False, description: str = "") -> OdEntry:
+    return OdEntry(index, sub, name, data_type, access, default, lo, hi, unit, scale, pdo,
+                   description)
+
+
+def _communication(od: ObjectDictionary, node_id: int) -> None:
+    od.add(_var(0x1000, "Device type", U32, RO, DEVICE_TYPE,
+                description="CiA 402 servo drive"))
+    od.add(_var(0x1001, "Error register", U8, RO, 0, pdo=True,
+                description="bit 0 generic, bit 4 communication, bit 5 device profile"))
+    od.add(_var(0x1005, "COB-ID SYNC", U32, RO, 0x80))
+    od.add(_var(0x1006, "Communication cycle period", U32, RW, 10000, unit="us",
+                description="sync timing: simulated time advanced per SYNC; must be a "
+                            "multiple of the servo period (500 us at 2 kHz)"))
+    od.add(_var(0x1008, "Manufacturer device name", DataType.VISIBLE_STRING, CONST,
+                "servotune emulated 400 W servo drive"))
+    od.add(_var(0x1009, "Manufacturer hardware version", DataType.VISIBLE_STRING, CONST,
+                "emulated"))
+    od.add(_var(0x100A, "Manufacturer software version", DataType.VISIBLE_STRING, CONST,
+                "0.1.0"))
+    od.add_record(SAVE_INDEX, "Store parameters", [
+        _var(SAVE_INDEX, "Save all parameters", U32, RW, 1, sub=1,
+             description='write 0x65766173 ("save") to store 0x3003..0x3222 and 0x6072 '
+                         'to the --params file; reads 1 = saves on command'),
+    ], ObjectType.ARRAY)
+    od.add_record(LOAD_INDEX, "Restore default parameters", [
+        _var(LOAD_INDEX, "Restore all default parameters", U32, RW, 1, sub=1,
+             description='write 0x64616F6C ("load") to restore the factory parameters '
+                         'at once (the file is unchanged until the next save)'),
+    ], ObjectType.ARRAY)
+    od.add(_var(0x1014, "COB-ID EMCY", U32, RO, emcy_cobid(node_id)))
+    od.add_record(0x1016, "Consumer heartbeat time", [
+        _var(0x1016, f"Consumer heartbeat time {i}", U32, RW, 0, sub=i,
+             description="node id << 16 | time in ms; 0 = not used. Loss of that node's "
+                         "heartbeat -> EMCY 0x8130 and the fault reaction")
+        for i in range(1, 5)
+    ], ObjectType.ARRAY)
+    od.add(_var(0x1017, "Producer heartbeat time", U16, RW, 1000, unit="ms",
+                description="wall-clock period of this node's heartbeat; 0 = off"))
+    od.add_record(0x1018, "Identity object", [
+        _var(0x1018, "Vendor-ID", U32, RO, VENDOR_ID, sub=1),
+        _var(0x1018, "Product code", U32, RO, PRODUCT_CODE, sub=2),
+        _var(0x1018, "Revision number", U32, RO, REVISION, sub=3),
+        _var(0x1018, "Serial number", U32, RO, node_id, sub=4),
+    ])
+    od.add_record(0x1200, "SDO server parameter", [
+        _var(0x1200, "COB-ID client to server", U32, RO, sdo_rx_cobid(node_id), sub=1),
+        _var(0x1200, "COB-ID server to client", U32, RO, sdo_tx_cobid(node_id), sub=2),
+    ])
+
+
+def _cia402(od: ObjectDictionary) -> None:
+    um = "um"
+    od.add(_var(0x603F, "Error code", U16, RO, 0, pdo=True,
+                description="last fault: 0x8611 following error, 0x8400 over-speed, "
+                            "0x8130 heartbeat lost; 0 after fault reset"))
+    od.add(_var(0x6040, "Controlword", U16, RW, 0, pdo=True))
+    od.add(_var(0x6041, "Statusword", U16, RO, 0x0240, pdo=True,
+                description="bits 10 target reached, 11 internal limit (torque), "
+                            "12 set-point acknowledge (PP), 13 following error"))
+    od.add(_var(0x605A, "Quick stop option code", I16, RW, 2, lo=0, hi=2,
+                description="0 disable drive, 1 ramp then switch-on-disabled, 2 as 1 "
+                            "(quick-stop ramp 0x6085)"))
+    od.add(_var(0x6060, "Modes of operation", I8, RW, 0, pdo=True,
+                description="1 PP, 3 PV, 8 CSP, 9 CSV, 10 CST, -1 manufacturer test run "
+                            "(program in 0x2E00)"))
+    od.add(_var(0x6061, "Modes of operation display", I8, RO, 0, pdo=True))
+    od.add(_var(0x6062, "Position demand value", I32, RO, 0, unit=um, scale=0.001, pdo=True,
+                description="um (0.001 mm)"))
+    od.add(_var(0x6063, "Position actual internal value", I32, RO, 0, unit="counts",
+                pdo=True, description="encoder counts, 2^20 per motor revolution"))
+    od.add(_var(0x6064, "Position actual value", I32, RO, 0, unit=um, scale=0.001, pdo=True,
+                description="um (0.001 mm)"))
+    od.add(_var(0x6065, "Following error window", U32, RW, 50000, unit=um, scale=0.001,
+                description="um; 0xFFFFFFFF = following-error monitoring off"))
+    od.add(_var(0x6066, "Following error time out", U16, RW, 100, unit="ms"))
+    od.add(_var(0x6067, "Position window", U32, RW, 100, unit=um, scale=0.001,
+                description="um; PP target reached when the move is done and |error| <= this"))
+    od.add(_var(0x606B, "Velocity demand value", I32, RO, 0, unit="um/s", scale=0.001,
+                pdo=True))
+    od.add(_var(0x606C, "Velocity actual value", I32, RO, 0, unit="um/s", scale=0.001,
+                pdo=True))
+    od.add(_var(0x6071, "Target torque", I16, RW, 0, unit="per mille", scale=0.1, pdo=True,
+                description="per mille of rated torque (1.27 N m)"))
+    od.add(_var(0x6072, "Max torque", U16, RW, MAX_TORQUE_SPEC.default_raw,
+                lo=MAX_TORQUE_SPEC.min_raw, hi=MAX_TORQUE_SPEC.max_raw, unit="per mille",
+                scale=0.1, pdo=True,
+                description="per mille of rated torque; also limited to the motor's peak"))
+    od.add(_var(0x6074, "Torque demand", I16, RO, 0, unit="per mille", scale=0.1, pdo=True))
+    od.add(_var(0x6077, "Torque actual value", I16, RO, 0, unit="per mille", scale=0.1,
+                pdo=True))
+    od.add(_var(0x607A, "Target position", I32, RW, 0, unit=um, scale=0.001, pdo=True,
+                description="um; PP: taken on the rising edge of controlword bit 4"))
+    od.add(_var(0x6081, "Profile velocity", U32, RW, 400000, unit="um/s", scale=0.001,
+                pdo=True))
+    od.add(_var(0x6083, "Profile acceleration", U32, RW, 2000000, lo=1, unit="um/s^2",
+                scale=0.001, pdo=True))
+    od.add(_var(0x6084, "Profile deceleration", U32, RW, 2000000, lo=1, unit="um/s^2",
+                scale=0.001, pdo=True))
+    od.add(_var(0x6085, "Quick stop deceleration", U32, RW, 10000000, lo=1, unit="um/s^2",
+                scale=0.001))
+    od.add(_var(0x60F4, "Following error actual value", I32, RO, 0, unit=um, scale=0.001,
+                pdo=True))
+    od.add(_var(0x60FF, "Target velocity", I32, RW, 0, unit="um/s", scale=0.001, pdo=True))
+    od.add(_var(0x6502, "Supported drive modes", U32, RO, SUPPORTED_DRIVE_MODES,
+                description="PP, PV, CSP, CSV, CST and manufacturer bit 16 = test run (-1)"))
+
+
+def _parameters(od: ObjectDictionary) -> None:
+    for spec in PARAMETERS:
+        unit, scale = _engineering_unit(spec.unit_raw), spec.scale
+        od.add(_var(spec.index, spec.name, U16, RW, spec.default_raw, lo=spec.min_raw,
+                    hi=spec.max_raw, unit=unit, scale=scale,
+                    description=f"{spec.description}; raw unit {spec.unit_raw}"))
+    od.add_record(STAGING_INDEX, "Parameter staging", [
+        _var(STAGING_INDEX, "Stage mode", U8, RW, 0, sub=1, lo=0, hi=1,
+             description="1 = hold parameter writes until commit; reads return the staged "
+                         "values"),
+        _var(STAGING_INDEX, "Commit", U8, WO, 1, sub=2, lo=1, hi=1,
+             description="write 1: apply every held write at one servo-cycle boundary"),
+        _var(STAGING_INDEX, "Discard", U8, WO, 1, sub=3, lo=1, hi=1,
+             description="write 1: drop the held writes"),
+        _var(STAGING_INDEX, "Active parameter set", U16, RO, 0, sub=4, pdo=True,
+             description="counter of applied parameter sets (the log's param_set)"),
+    ])
+
+
+def _engineering_unit(unit_raw: str) -> str:
+    """'0.1 ms' -> 'ms' (the scale carries the 0.1)."""
+    parts = unit_raw.split()
+    return parts[-1] if len(parts) == 2 else unit_raw
+
+
+def _test_run(od: ObjectDictionary) -> None:
+    d = TestRunConfig()
+    od.add_record(TEST_RUN_INDEX, "Test run", [
+        _var(TEST_RUN_INDEX, "Program", U8, RW, d.program, sub=1, lo=1, hi=3,
+             description="1 constant speed, 2 variable speed, 3 point-to-point steps"),
+        _var(TEST_RUN_INDEX, "Stroke", U32, RW, int(d.stroke_mm), sub=2, lo=1, unit="mm"),
+        _var(TEST_RUN_INDEX, "Speed 1", U32, RW, int(d.speed1_mm_s), sub=3, lo=1,
+             unit="mm/s"),
+        _var(TEST_RUN_INDEX, "Speed 2", U32, RW, int(d.speed2_mm_s), sub=4, lo=1,
+             unit="mm/s"),
+        _var(TEST_RUN_INDEX, "Acceleration", U32, RW, int(round(d.accel_mm_s2)), sub=5, lo=1,
+             unit="mm/s^2"),
+        _var(TEST_RUN_INDEX, "Dwell", U16, RW, int(d.dwell_ms), sub=6, unit="ms"),
+        _var(TEST_RUN_INDEX, "Step size", U32, RW, int(d.step_mm), sub=7, lo=1, unit="mm"),
+    ])
+
+
+def _log(od: ObjectDictionary) -> None:
+    od.add_record(LOG_INDEX, "Log", [
+        _var(LOG_INDEX, "Log read seq", U32, RW, 0, sub=1,
+             description="first sequence number the next read of sub2 returns; advances by "
+                         "the records returned. Below the oldest held: abort 0x06090032; "
+                         "above newest+1: 0x06090031"),
+        _var(LOG_INDEX, "Log records", DataType.DOMAIN, RO, b"", sub=2,
+             description="up to sub5 packed 40-byte records from sub1 (layout "
+                         "drive_emulator.log.LOG_RECORD); records overwritten since sub1 was "
+                         "set: abort 0x08000020"),
+        _var(LOG_INDEX, "Newest seq", U32, RO, 0, sub=3,
+             description="0xFFFFFFFF while the log is empty"),
+        _var(LOG_INDEX, "Oldest seq", U32, RO, 0, sub=4,
+             description="0xFFFFFFFF while the log is empty"),
+        _var(LOG_INDEX, "Max records per read", U16, RW, 100, sub=5, lo=1,
+             hi=LOG_MAX_PER_READ),
+        _var(LOG_INDEX, "Log period", U16, RW, 100, sub=6, lo=1, hi=1000, unit="ms"),
+    ])
+
+
+def _pdo_objects(od: ObjectDictionary, node_id: int) -> None:
+    add_pdo_objects(od, node_id, n_rpdo=N_PDOS, n_tpdo=N_PDOS)
+    for n, mapping, trans_type, inhibit, event in DEFAULT_TPDOS:
+        set_default_mapping(od, "tpdo", n, list(mapping), cobid=tpdo_cobid(n, node_id),
+                            trans_type=trans_type, inhibit_100us=inhibit,
+                            event_timer_ms=event)
+    for n, mapping, trans_type in DEFAULT_RPDOS:
+        set_default_mapping(od, "rpdo", n, list(mapping), cobid=rpdo_cobid(n, node_id),
+                            trans_type=trans_type)
+
+
+def build_dictionary(node_id: int = 1) -> ObjectDictionary:
+    """A fresh object dictionary of the emulated drive at ``node_id`` (factory values)."""
+    node_id = check_node_id(node_id)
+    od = ObjectDictionary()
+    _communication(od, node_id)
+    _cia402(od)
+    _parameters(od)
+    _test_run(od)
+    _log(od)
+    _pdo_objects(od, node_id)   # last: the default mappings refer to the objects above
+    return od
