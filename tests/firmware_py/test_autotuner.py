@@ -271,3 +271,13 @@ def test_cycle_allocates_nothing_over_200000_cycles(table):
     assert out.windows_evaluated - evaluated >= 150
     assert out.busy
     assert after - before < 256
+
+
+def test_overflowing_window_is_error_nonfinite_without_param_change(make_tuner):
+    # plausibility limits opened wide: +-1e308 are stored, their difference overflows to inf
+    fb = make_tuner(window_n=10, max_abs_vel_mm_s=1.5e308)
+    fb.inp.execute = True
+    feed(fb, [(1e308, -1e308, 0.0, 0.0, 10.0, 10.0)] * 11)
+    assert fb.out.error and fb.out.error_id == TunerError.NONFINITE_WINDOW
+    assert fb.out.decision.regime == Regime.ERROR
+    assert fb.out.params == TunerParams() and fb.out.windows_evaluated == 1
