@@ -1030,7 +1030,7 @@ class DriveEmulator:
         od.on_write(0x6040, self._on_controlword)
 
         def mode(value: int) -> None:
-            if value not in SUPPORTED_MODES:
+            if value != 0 and value not in SUPPORTED_MODES:
                 raise SdoAbortError(SdoAbortCode.VALUE_RANGE, 0x6060, 0,
                                     f"mode {value} is not supported (0x6502)")
             if value != self._mode:
