@@ -130,6 +130,8 @@ def write_eds(path: str | os.PathLike, od: ObjectDictionary, **kwargs) -> None:
         with os.fdopen(fd, "w", encoding="ascii", errors="replace", newline="\r\n") as fh:
             fh.write(text)
             fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
