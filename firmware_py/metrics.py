@@ -118,8 +118,8 @@ def preprocess(x: np.ndarray, config: TunerConfig) -> np.ndarray:
     c = np.cumsum(y)
     z = np.empty_like(y)
     head = min(n_ma, y.size)
-    z[:head] = c[:head] / np.arange(1, head + 1)
-    z[head:] = (c[head:] - c[:-head]) / n_ma if y.size > head else z[head:]
+    z[:head] = c[:head] / np.arange(1, head + 1)          # growing average at the start
+    z[head:] = (c[head:] - c[:-head]) / n_ma              # empty when y.size <= n_ma
     return z
 
 

@@ -46,7 +46,7 @@ class StiffnessTable:
 
     def __init__(self, rows: list[tuple[float, float, float, float, float]], source: str = "<rows>"):
         self.source = source
-        _validate(rows, source, [0] * len(rows))
+        _validate(rows, source, None)
         self.rows = tuple(tuple(float(v) for v in r) for r in rows)
         self.levels = tuple(r[0] for r in self.rows)
         self._cols = tuple(tuple(r[c + 1] for r in self.rows) for c in range(4))
@@ -139,18 +139,22 @@ class StiffnessTable:
         return f"StiffnessTable({self.source!r}, levels {self.levels[0]:g}..{self.levels[-1]:g})"
 
 
-def _validate(rows, source: str, line_nos: list[int]) -> None:
+def _validate(rows, source: str, line_nos: list[int] | None) -> None:
+    """Raise TableError for the first problem; ``line_nos`` are file lines (None: row numbers)."""
     if len(rows) < 2:
         raise TableError(f"{source}: needs at least 2 rows, has {len(rows)}")
-    for row, line_no in zip(rows, line_nos):
-        where = f"{source} line {line_no}" if line_no else f"{source} row {rows.index(row) + 1}"
+    if line_nos is None:
+        wheres = [f"{source} row {k + 1}" for k in range(len(rows))]
+    else:
+        wheres = [f"{source} line {n}" for n in line_nos]
+    for row, where in zip(rows, wheres):
         if len(row) != len(COLUMNS):
             raise TableError(f"{where}: expected {len(COLUMNS)} values, got {len(row)}")
         for col, v in zip(COLUMNS, row):
             if not math.isfinite(v) or v <= 0.0:
                 raise TableError(f"{where}: column {col} must be a finite number > 0, got {v:g}")
     for k in range(1, len(rows)):
-        where = f"{source} line {line_nos[k]}" if line_nos[k] else f"{source} row {k + 1}"
+        where = wheres[k]
         prev, cur = rows[k - 1], rows[k]
         if not cur[0] > prev[0]:
             raise TableError(
