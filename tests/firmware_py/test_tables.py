@@ -148,3 +148,28 @@ def test_default_table_is_package_data():
     patterns = pyproject["tool"]["setuptools"]["package-data"]["tables"]
     assert any(fnmatch.fnmatch("stiffness_400w.csv", p) for p in patterns)
     assert "tables" in pyproject["tool"]["setuptools"]["packages"]
+
+
+def test_setuptools_build_copies_the_table_into_the_package(tmp_path):
+    """Build the packages (setuptools build_py, as a wheel build does) from a copy of the
+    project and check the CSV lands inside the built `tables` package."""
+    import shutil
+    import subprocess
+    import sys
+
+    root = Path(__file__).parents[2]
+    pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(root / name, src / name)
+    for package in pyproject["tool"]["setuptools"]["packages"]:
+        shutil.copytree(root / package, src / package,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    out = tmp_path / "lib"
+    proc = subprocess.run(
+        [sys.executable, "-c", "from setuptools import setup; setup()", "-q", "build_py",
+         "--build-lib", str(out)], cwd=src, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    built = out / "tables" / "stiffness_400w.csv"
+    assert built.read_text() == (root / "tables" / "stiffness_400w.csv").read_text()
