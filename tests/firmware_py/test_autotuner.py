@@ -15,6 +15,7 @@ from firmware_py.decide import Regime, decide
 from firmware_py.errors import ConfigError, TunerError
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
+from firmware_py.tables import SPD_GAIN
 
 from .conftest import check_handshake, run_cycles
 
@@ -281,3 +282,29 @@ def test_overflowing_window_is_error_nonfinite_without_param_change(make_tuner):
     assert fb.out.error and fb.out.error_id == TunerError.NONFINITE_WINDOW
     assert fb.out.decision.regime == Regime.ERROR
     assert fb.out.params == TunerParams() and fb.out.windows_evaluated == 1
+
+
+def test_tuner_lowers_stiffness_until_a_fake_drive_stops_oscillating(table):
+    """A stand-in drive whose velocity loop rings (error +-3 mm/s every sample) above 50 Hz
+    velocity gain and tracks with a steady 1 mm/s error below. From level 10 (75 Hz) the tuner
+    must go 10 -> 8 (60.6 Hz, still ringing) -> 6 (46.1 Hz, quiet), then hold twice: converged
+    after 4 windows, acknowledging each update the way a session would."""
+    fb = AutoTuner(TunerConfig(window_n=50), table, TunerParams())
+    drive_gain = TunerParams().spd_gain1
+    fb.inp.execute = True
+    levels = []
+    for k in range(1000):
+        ringing = drive_gain > 50.0
+        err = (3.0 if k % 2 else -3.0) if ringing else 1.0
+        feed(fb, [(400.0, 400.0 - err, 0.1 * k, 0.1 * k, 10.0, 10.0)], ack=False)
+        fb.inp.applied = False
+        if fb.out.update_ready:
+            drive_gain = fb.out.params.spd_gain1          # the session writes the drive ...
+            levels.append(fb.out.params.stiffness)
+            fb.inp.applied = True                         # ... and acknowledges next cycle
+        if fb.out.done:
+            break
+    assert levels == [8, 6]
+    assert fb.out.done and fb.out.converged and fb.out.windows_evaluated == 4
+    assert fb.out.params.spd_gain1 == table.value(SPD_GAIN, 6) and drive_gain < 50.0
+    assert fb.out.decision.regime == Regime.HOLD
