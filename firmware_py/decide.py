@@ -285,8 +285,9 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
         x = _clamp(lim.spd_int_min, si1, lim.spd_int_max)
         clamped = clamped or x != si1
         si1 = x
-        pg2 = p.pos_gain2 * (pg1 / p.pos_gain1)
-        sg2 = p.spd_gain2 * (sg1 / p.spd_gain1)
+        # eqs. 10-11; a zero old gain (only possible outside the limits) keeps gain 2
+        pg2 = p.pos_gain2 * (pg1 / p.pos_gain1) if p.pos_gain1 > 0.0 else p.pos_gain2
+        sg2 = p.spd_gain2 * (sg1 / p.spd_gain1) if p.spd_gain1 > 0.0 else p.spd_gain2
         si2 = cfg.spd_int2_ratio * si1
         mask |= B_GAIN2 | B_SPDINT2
         x = _clamp(lim.pos_gain_min, pg2, lim.pos_gain_max)

@@ -132,6 +132,9 @@ class ParamLimits:
                     raise ConfigError(f"ParamLimits.{base}: min {lo} must not exceed max {hi}")
         if self.stiffness_min < 1:
             raise ConfigError("ParamLimits.stiffness_min must be >= 1")
+        # the gain-2 ratios of eqs. 10-11 divide by the old gains 1
+        if self.pos_gain_min <= 0.0 or self.spd_gain_min <= 0.0:
+            raise ConfigError("ParamLimits.pos_gain_min and spd_gain_min must be > 0")
 
     def violations(self, p: TunerParams) -> list[str]:
         """Names of the fields of ``p`` that are non-finite or outside the limits (allocates)."""

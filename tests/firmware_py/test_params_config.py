@@ -50,6 +50,12 @@ def test_limits_min_above_max_raises_naming_field():
         ParamLimits(pos_gain_min=10.0, pos_gain_max=5.0)
 
 
+def test_limits_zero_gain_minimum_raises():
+    # eqs. 10-11 divide by the old gains 1, so a gain must never be allowed to reach 0
+    with pytest.raises(ConfigError, match="spd_gain_min"):
+        ParamLimits(spd_gain_min=0.0)
+
+
 def test_config_defaults_are_paper_values():
     c = TunerConfig()
     assert (c.dt_s, c.window_n, c.hop) == (0.1, 1000, 1000)
