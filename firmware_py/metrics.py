@@ -213,7 +213,7 @@ class WindowEvaluator:
         self._idx = np.empty(n, dtype=np.intp)
         self._arange = np.arange(n, dtype=np.intp)
         self._held = np.empty(n, dtype=np.int8)
-        self._isfin = np.empty(n, dtype=bool)
+        self._isfin = np.empty((6, n), dtype=bool)
         # views made once (slicing inside evaluate would create view objects)
         self._av1, self._av0 = self.av[1:], self.av[:-1]
         self._cv1, self._cv0 = self.cv[1:], self.cv[:-1]
@@ -228,11 +228,8 @@ class WindowEvaluator:
         n = self._n
         e, tmp = self._e, self._tmp
         with np.errstate(all="ignore"):
-            inputs_finite = True
-            for row in self.signals:         # iterating a 2-D array yields views (freed)
-                np.isfinite(row, out=self._isfin)
-                if not self._isfin.all():
-                    inputs_finite = False
+            np.isfinite(self.signals, out=self._isfin)
+            inputs_finite = bool(self._isfin.all())
             np.subtract(self.cv, self.av, out=e)
             np.abs(e, out=tmp)
             mae_vel = float(tmp.sum()) / n
