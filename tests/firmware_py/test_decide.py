@@ -263,3 +263,17 @@ def test_property_outputs_within_limits_and_bounds(case, table):
     cap = table.value(TRQ_FILT, a.stiffness) + 2 * cfg.trq_filt_step_ms
     assert a.trq_filt1 <= cap + 1e-12
     assert abs(a.stiffness - p.stiffness) in (0, 1, 2)
+
+
+def test_proportional_from_factory_set_reproduces_paper_table3_gains(table):
+    """Seed 001: Table 2 (factory) -> Table 3 (optimised) has inertia 100 -> 90, PosGain1
+    50 -> 40, SpdGain1 75 -> 60: a strongly oscillating window (g at its 0.80 floor) with a
+    torque factor of 0.9 gives exactly that. Eq. 12 then sets SpdInt2 = 1.5 SpdInt1, which
+    the paper's Table 3 does not follow (see docs/tuner.md)."""
+    d = decide(M(zcr=0.4, torque_factor=0.9, high_count=100), TunerParams(), PROP, table)
+    a = d.params_after
+    assert a.inertia_ratio_pct == pytest.approx(90.0)
+    assert a.pos_gain1 == pytest.approx(40.0)
+    assert a.spd_gain1 == pytest.approx(60.0)
+    assert a.spd_int1 == pytest.approx(65.0)      # 50 x 1.3; the paper's Table 5 value
+    assert a.spd_int2 == pytest.approx(1.5 * 65.0)
