@@ -56,11 +56,12 @@ import os
 import tempfile
 import threading
 import time
-from enum import IntEnum
 from pathlib import Path
 
 import can
 
+from protocol.cia402 import (Cia402State, ControlwordBit, StatuswordBit, next_state,
+                             statusword_bits)
 from protocol.cobid import (check_node_id, emcy_cobid, heartbeat_cobid, sdo_rx_cobid,
                             sdo_tx_cobid)
 from protocol.emcy import EmcyCode, ErrorRegister, build_emcy
@@ -105,83 +106,21 @@ class DeviceConfigError(DeviceError, ValueError):
     """A constructor argument or a --params file that cannot be used (one line, names it)."""
 
 
-class State(IntEnum):
-    """CiA 402 power-state machine states (numbered as the statusword tables list them)."""
+State = Cia402State      # the power states, from protocol.cia402
 
-    NOT_READY_TO_SWITCH_ON = 0
-    SWITCH_ON_DISABLED = 1
-    READY_TO_SWITCH_ON = 2
-    SWITCHED_ON = 3
-    OPERATION_ENABLED = 4
-    QUICK_STOP_ACTIVE = 5
-    FAULT_REACTION_ACTIVE = 6
-    FAULT = 7
-
-
-# statusword bits 0-6 of each state (CiA 402; reference file table); bit 5 = quick stop NOT active
-_STATE_BITS = {
-    State.NOT_READY_TO_SWITCH_ON: 0x0000,
-    State.SWITCH_ON_DISABLED: 0x0040,
-    State.READY_TO_SWITCH_ON: 0x0031,       # 0x21 | bit 4 voltage enabled
-    State.SWITCHED_ON: 0x0033,
-    State.OPERATION_ENABLED: 0x0037,
-    State.QUICK_STOP_ACTIVE: 0x0017,
-    State.FAULT_REACTION_ACTIVE: 0x003F,
-    State.FAULT: 0x0028,
-}
-SW_REMOTE = 1 << 9
-SW_TARGET_REACHED = 1 << 10
-SW_INTERNAL_LIMIT = 1 << 11
-SW_SETPOINT_ACK = 1 << 12           # PP: set-point acknowledge; CSx: drive follows the command
-SW_FOLLOWING_ERROR = 1 << 13
-CW_HALT = 1 << 8
-CW_FAULT_RESET = 1 << 7
-CW_NEW_SETPOINT = 1 << 4
-CW_RELATIVE = 1 << 6
-
-
-def next_state(state: State, cw: int) -> tuple[State, int]:
-    """The power-state transition a controlword causes: (new state, CiA 402 transition number).
-
-    Returns (state, 0) when the word commands nothing in ``state``. Fault reset (15) and the
-    automatic transitions (0, 1, 13, 14, 12 after a quick stop) are the device's own business.
-    """
-    shutdown = cw & 0x87 == 0x06
-    switch_on = cw & 0x8F == 0x07
-    enable = cw & 0x8F == 0x0F
-    disable_voltage = cw & 0x82 == 0x00
-    quick_stop = cw & 0x86 == 0x02
-    s = State
-    if state is s.SWITCH_ON_DISABLED:
-        if shutdown:
-            return s.READY_TO_SWITCH_ON, 2
-    elif state is s.READY_TO_SWITCH_ON:
-        if switch_on or enable:
-            return s.SWITCHED_ON, 3
-        if disable_voltage or quick_stop:
-            return s.SWITCH_ON_DISABLED, 7
-    elif state is s.SWITCHED_ON:
-        if enable:
-            return s.OPERATION_ENABLED, 4
-        if shutdown:
-            return s.READY_TO_SWITCH_ON, 6
-        if disable_voltage or quick_stop:
-            return s.SWITCH_ON_DISABLED, 10
-    elif state is s.OPERATION_ENABLED:
-        if switch_on:
-            return s.SWITCHED_ON, 5
-        if shutdown:
-            return s.READY_TO_SWITCH_ON, 8
-        if disable_voltage:
-            return s.SWITCH_ON_DISABLED, 9
-        if quick_stop:
-            return s.QUICK_STOP_ACTIVE, 11
-    elif state is s.QUICK_STOP_ACTIVE:
-        if disable_voltage:
-            return s.SWITCH_ON_DISABLED, 12
-        if enable:
-            return s.OPERATION_ENABLED, 16
-    return state, 0
+# statusword bit 4 (voltage enabled) is on in the states where the power stage has voltage
+_VOLTAGE_STATES = (State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
+                   State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
+_STATE_BITS = {state: statusword_bits(state) | (0x10 if state in _VOLTAGE_STATES else 0)
+               for state in State}
+SW_REMOTE = StatuswordBit.REMOTE
+SW_TARGET_REACHED = StatuswordBit.TARGET_REACHED
+SW_INTERNAL_LIMIT = StatuswordBit.INTERNAL_LIMIT
+SW_SETPOINT_ACK = StatuswordBit.SETPOINT_ACK   # PP: set-point acknowledge; CSx: follows command
+SW_FOLLOWING_ERROR = StatuswordBit.FOLLOWING_ERROR
+CW_HALT = ControlwordBit.HALT
+CW_NEW_SETPOINT = ControlwordBit.NEW_SETPOINT
+CW_RELATIVE = ControlwordBit.RELATIVE
 
 
 class _ProfileGenerator:
@@ -628,7 +567,7 @@ class DriveEmulator:
         if state is State.FAULT_REACTION_ACTIVE:
             if self._stopped() or axis.t_s - self._fault_sim_t0 > _FAULT_REACTION_SIM_S:
                 self._end_fault_reaction()
-        elif state is State.QUICK_STOP_ACTIVE:
+        elif state is State.QUICK_STOP_ACTIVE and not 5 <= self.dictionary.get(0x605A) <= 8:
             if self._stopped() or axis.t_s - self._qs_sim_t0 > _FAULT_REACTION_SIM_S:
                 self._disable()
                 self._state = State.SWITCH_ON_DISABLED          # transition 12
@@ -658,15 +597,19 @@ class DriveEmulator:
     def _on_controlword(self, cw: int) -> None:
         prev, self._cw_prev = self._cw_prev, cw
         state = self._state
-        if state is State.FAULT:
-            if cw & CW_FAULT_RESET and not prev & CW_FAULT_RESET:
-                self._fault_reset()
-            return
         if state in (State.FAULT_REACTION_ACTIVE, State.NOT_READY_TO_SWITCH_ON):
             return
-        new, transition = next_state(state, cw)
+        option = self.dictionary.get(0x605A)
+        new, transition = next_state(state, cw, prev, quick_stop_option=option)
+        if transition == 15:
+            self._fault_reset()
+            return
         if transition:
             self._transition(new, transition)
+            if transition == 3:     # "enable operation" in READY: 3, then 4 at once (CiA 402)
+                new, transition = next_state(self._state, cw, cw, quick_stop_option=option)
+                if transition == 4:
+                    self._transition(new, transition)
         if self._state is State.OPERATION_ENABLED:
             self._mode_bits(cw, prev)
 

@@ -142,9 +142,10 @@ def _cia402(od: ObjectDictionary) -> None:
     od.add(_var(0x6041, "Statusword", U16, RO, 0x0240, pdo=True,
                 description="bits 10 target reached, 11 internal limit (torque), "
                             "12 set-point acknowledge (PP), 13 following error"))
-    od.add(_var(0x605A, "Quick stop option code", I16, RW, 2, lo=0, hi=2,
-                description="0 disable drive, 1 ramp then switch-on-disabled, 2 as 1 "
-                            "(quick-stop ramp 0x6085)"))
+    od.add(_var(0x605A, "Quick stop option code", I16, RW, 2, lo=0, hi=8,
+                description="0 disable drive at once; 1-4 ramp (0x6085) to a stop, then "
+                            "switch on disabled; 5-8 ramp to a stop and stay in quick stop "
+                            "active (enable operation resumes)"))
     od.add(_var(0x6060, "Modes of operation", I8, RW, 0, pdo=True,
                 description="1 PP, 3 PV, 8 CSP, 9 CSV, 10 CST, -1 manufacturer test run "
                             "(program in 0x2E00)"))
