@@ -74,7 +74,6 @@ class ServoAxis:
         self._counts = 0
         self._vel_fb = 0.0
         # controller state (mm, mm/s, mm/s^2, N m)
-        self._p_raw_prev = 0.0
         self._pf = 0.0
         self._vf = 0.0
         self._af = 0.0
@@ -239,7 +238,6 @@ class ServoAxis:
         self._mode = mode
         if mode == AxisMode.POSITION:
             self._target_pos = self._pf
-            self._p_raw_prev = self._pf
         elif mode == AxisMode.VELOCITY:
             self._v_ref = self._vf
         elif mode == AxisMode.TEST_RUN:
@@ -280,7 +278,10 @@ class ServoAxis:
         return self._program is not None and not isinstance(self._program, StopProfile)
 
     def set_following_error_window(self, window_mm: float, timeout_ms: float) -> None:
-        """Fault when |following error| > window_mm for longer than timeout_ms (inf = off)."""
+        """Fault when |following error| > window_mm for longer than timeout_ms (inf = off).
+
+        Checked in the position modes (POSITION, TEST_RUN) only.
+        """
         self._fe_window_mm = float(window_mm)
         self._fe_timeout_steps = max(0, int(round(timeout_ms / 1000.0 / self.servo_dt_s)))
         self._fe_steps = 0
@@ -316,7 +317,6 @@ class ServoAxis:
     def _reset_loops(self) -> None:
         pos = self._counts * self._mm_per_count
         self._pf = pos
-        self._p_raw_prev = pos
         self._target_pos = pos
         self._vf = 0.0
         self._af = 0.0
@@ -498,7 +498,6 @@ class ServoAxis:
         counts = self._counts
         vel_fb = self._vel_fb
         pf, vf, af = self._pf, self._vf, self._af
-        p_prev = self._p_raw_prev
         v_ref = self._v_ref
         integ = self._integ
         tf = self._tf
@@ -557,7 +556,9 @@ class ServoAxis:
                 af = dv * inv_dt
                 vf = v_ref
                 pf += v_ref * dt
-            elif mode == 0:
+            else:
+                # disabled or torque control: the command follows the actual position, so
+                # a later switch to a position mode starts without a jump
                 pf = pos_fb
                 vf = 0.0
                 af = 0.0
@@ -633,7 +634,7 @@ class ServoAxis:
             done += 1
             # ---- supervision
             fe = pf - pos_fb
-            if fe > fe_window or fe < -fe_window:
+            if (fe > fe_window or fe < -fe_window) and (mode == 1 or mode == 4):
                 fe_steps += 1
                 if fe_steps > fe_timeout:
                     self.following_error_fault = True
@@ -663,7 +664,6 @@ class ServoAxis:
         self._counts = counts
         self._vel_fb = vel_fb
         self._pf, self._vf, self._af = pf, vf, af
-        self._p_raw_prev = p_prev
         self._v_ref = v_ref
         self._integ = integ
         self._tf = tf
