@@ -21,7 +21,7 @@ class TunerConfig:
     # --- sampling and the window (section 2.2) ---
     dt_s: float = 0.1                   # sample period [s] (paper: 100 ms)
     window_n: int = 1000                # window length N [samples] (paper: 1000); buffer capacity
-    hop: int | None = None              # samples between evaluations; None -> window_n (block windows)
+    hop: int | None = None              # samples between evaluations; None -> window_n
     # --- preprocessing (section 2.2; the paper names the filters but gives no settings) ---
     lowpass_tau_s: float = 0.0          # first-order low-pass time constant [s]; 0 = off (ours)
     moving_average_n: int = 1           # moving-average length [samples]; 1 = off (ours)
@@ -37,13 +37,13 @@ class TunerConfig:
     inertia_factor_min: float = 0.5     # eq. 6 lower bound
     inertia_factor_max: float = 1.5     # eq. 6 upper bound
     # --- asymmetry (section 4.3; the paper gives no numbers: ours) ---
-    asym_cmd_frac: float = 0.5          # "CmdVel stays high": |CmdVel| >= this x window peak |CmdVel|
+    asym_cmd_frac: float = 0.5          # "CmdVel stays high": |CmdVel| >= this x peak |CmdVel|
     asym_threshold: float = 0.05        # sag (fraction of peak |CmdVel| in one sample) to react on
     asym_gain: float = 2.0              # inertia boost per unit of asymmetry above threshold
     asym_max_boost: float = 0.20        # at most +20 % (section 4.3)
     # --- oscillation regime (eqs. 7, 15, 16) ---
     zcr_threshold: float = 0.10         # eq. 7
-    zcr_deadband: float = 0.0           # [mm/s] hysteresis on the velocity error; 0 = plain sign changes
+    zcr_deadband: float = 0.0           # [mm/s] hysteresis on the velocity error; 0 = plain
     osc_level_step: int = 2             # R -> R - 2 (section 3.3)
     osc_g_min: float = 0.80             # eq. 15
     osc_g_slope: float = 1.0            # eq. 15
@@ -104,7 +104,8 @@ class TunerConfig:
         if self.min_high_count < 1:
             raise bad("min_high_count", "must be >= 1")
         if not 0.0 < self.inertia_factor_min <= 1.0 <= self.inertia_factor_max:
-            raise bad("inertia_factor_min", "need 0 < inertia_factor_min <= 1 <= inertia_factor_max")
+            raise bad("inertia_factor_min",
+                      "need 0 < inertia_factor_min <= 1 <= inertia_factor_max")
         if not 0.0 < self.asym_cmd_frac <= 1.0:
             raise bad("asym_cmd_frac", "must be in (0, 1]")
         for name in ("asym_threshold", "asym_gain", "asym_max_boost", "zcr_deadband",

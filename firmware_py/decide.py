@@ -144,7 +144,8 @@ class Decision:
         for rule in self.rules_fired:
             lines.append(f"- {rule}: {RULE_TEXT[rule]}")
         before, after = self.params_before.as_dict(), self.params_after.as_dict()
-        moved = [f"{k} {before[k]:g} -> {after[k]:g}" for k in PARAM_FIELDS if before[k] != after[k]]
+        moved = [f"{k} {before[k]:g} -> {after[k]:g}"
+                 for k in PARAM_FIELDS if before[k] != after[k]]
         lines.append("changed: " + (", ".join(moved) if moved else "nothing"))
         return "\n".join(lines)
 

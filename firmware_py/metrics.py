@@ -297,7 +297,9 @@ class WindowEvaluator:
                 np.greater_equal(self._tmp_m2, 0.0, out=mask2)
                 np.logical_and(mask, mask2, out=mask)
                 if mask.any():
-                    asymmetry = max(0.0, float(np.maximum.reduce(self._tmp_m, where=mask, initial=-math.inf))) / peak
+                    worst = float(np.maximum.reduce(self._tmp_m, where=mask,
+                                                    initial=-math.inf))
+                    asymmetry = max(0.0, worst) / peak
         finite = (inputs_finite and math.isfinite(mae_vel) and math.isfinite(mae_pos)
                   and math.isfinite(zcr) and math.isfinite(sigma_trq) and math.isfinite(sigma_vel)
                   and math.isfinite(max_abs_acc) and math.isfinite(asymmetry)

@@ -44,7 +44,8 @@ class StiffnessTable:
     read tuples of floats and are safe inside a cycle (``lookup`` returns a new tuple).
     """
 
-    def __init__(self, rows: list[tuple[float, float, float, float, float]], source: str = "<rows>"):
+    def __init__(self, rows: list[tuple[float, float, float, float, float]],
+                 source: str = "<rows>") -> None:
         self.source = source
         _validate(rows, source, None)
         self.rows = tuple(tuple(float(v) for v in r) for r in rows)
@@ -158,7 +159,8 @@ def _validate(rows, source: str, line_nos: list[int] | None) -> None:
         prev, cur = rows[k - 1], rows[k]
         if not cur[0] > prev[0]:
             raise TableError(
-                f"{where}: levels must be strictly increasing (level {cur[0]:g} after {prev[0]:g}); "
+                f"{where}: levels must be strictly increasing "
+                f"(level {cur[0]:g} after {prev[0]:g}); "
                 "sort the rows by level")
         for c, col in enumerate(COLUMNS[1:], start=1):
             d = cur[c] - prev[c]

@@ -249,7 +249,8 @@ def test_property_outputs_within_limits_and_bounds(case, table):
     lim = cfg.limits
     assert lim.violations(a) == []
     assert 1 <= a.stiffness <= 20
-    if p.inertia_ratio_pct > 0 and a.inertia_ratio_pct < lim.inertia_ratio_pct_max:
+    # (a subnormal inertia such as 5e-324 underflows to 0 when halved: not a real ratio)
+    if p.inertia_ratio_pct > 1e-300 and a.inertia_ratio_pct < lim.inertia_ratio_pct_max:
         ratio = a.inertia_ratio_pct / p.inertia_ratio_pct
         assert 0.5 - 1e-12 <= ratio <= 1.5 + 1e-12
     if d.regime == Regime.OSCILLATION:
