@@ -1,0 +1,71 @@
+"""Ziegler-Nichols baseline on the identified model (the classic closed-loop rule).
+
+The ultimate gain Ku and period Tu are found on the model itself: the proportional-only
+position loop L(z) = Kp G(z) z^-d (G the zero-order-hold discretisation of position / velocity
+command at the controller period, d the I/O delay in cycles) has a phase of -180 degrees at
+w_u; Ku = 1 / |G(e^{j w_u T}) e^{-j w_u T d}|, Tu = 2 pi / w_u. That is exactly the gain at which
+a P-only loop would oscillate steadily, without running the oscillation experiment.
+
+The classic PD rule (Ziegler & Nichols 1942): Kp = 0.8 Ku, Td = Tu / 8, so Kd = Kp Td. The rule
+has no feed-forward term, so Kaff = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tools.ident import IdentError
+from tools.ident.simulate import Gains, PlantModel, discretize
+
+__all__ = ["Ultimate", "ultimate_gain", "zn_pd"]
+
+
+@dataclass(frozen=True, slots=True)
+class Ultimate:
+    ku_per_s: float
+    tu_s: float
+    w_u_radps: float
+
+
+def _open_loop(plant: PlantModel, period_s: float, io_delay_cycles: int, w: np.ndarray) -> np.ndarray:
+    ad, gd, cp, _ = discretize(plant, period_s)
+    z = np.exp(1j * w * period_s)
+    out = np.empty(w.shape, dtype=complex)
+    eye = np.eye(4)
+    for i, zi in enumerate(z):
+        out[i] = cp @ np.linalg.solve(zi * eye - ad, gd) * zi ** (-io_delay_cycles)
+    return out
+
+
+def ultimate_gain(plant: PlantModel, period_s: float, io_delay_cycles: int = 1) -> Ultimate:
+    """Ku [1/s] and Tu [s] of the proportional position loop (phase crossover by bisection)."""
+    w_nyq = math.pi / period_s
+    w = np.logspace(0, math.log10(0.999 * w_nyq), 400)
+    ph = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, w)))
+    # the position loop starts at -90 degrees (integrator); find the first -180 crossing
+    below = np.nonzero(ph <= -math.pi)[0]
+    if below.size == 0 or below[0] == 0:
+        raise IdentError("the model's position loop never reaches -180 degrees below Nyquist: "
+                         "no ultimate gain")
+    lo, hi = w[below[0] - 1], w[below[0]]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        # unwrap relative to the bracket's low end, whose phase is above -180 degrees
+        pm = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, np.array([lo, mid]))))
+        phase_mid = ph[below[0] - 1] + (pm[1] - pm[0])
+        if phase_mid > -math.pi:
+            lo = mid
+        else:
+            hi = mid
+    wu = 0.5 * (lo + hi)
+    g = _open_loop(plant, period_s, io_delay_cycles, np.array([wu]))[0]
+    return Ultimate(ku_per_s=float(1.0 / abs(g)), tu_s=float(2 * math.pi / wu), w_u_radps=float(wu))
+
+
+def zn_pd(u: Ultimate) -> Gains:
+    """Classic Ziegler-Nichols PD: Kp = 0.8 Ku, Kd = Kp Tu / 8, no feed-forward."""
+    kp = 0.8 * u.ku_per_s
+    return Gains(kp_per_s=kp, kd=kp * u.tu_s / 8.0, kaff_s=0.0)
