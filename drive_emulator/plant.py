@@ -301,6 +301,8 @@ def _validate(p: Plant) -> None:
                            and math.isfinite(x), "must be a list of finite numbers", v)
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise PlantError(f"{where}: must be a finite number (got {v!r})")
+            elif isinstance(f.default, int) and not isinstance(v, int):
+                raise PlantError(f"{where}: must be an integer (got {v!r})")
     _check("motor.rated_torque_nm", m.rated_torque_nm > 0, "must be > 0", m.rated_torque_nm)
     _check("motor.peak_torque_nm", m.peak_torque_nm >= m.rated_torque_nm,
            "must be >= motor.rated_torque_nm", m.peak_torque_nm)

@@ -117,9 +117,9 @@ class _Profile:
         """Advance by dt; (pos_mm, vel_mm_s, acc_mm_s2) at the new time."""
         t = self._t + dt
         if t >= self.period_s:
-            t -= self.period_s
+            self._cycles += int(t // self.period_s)
+            t = t % self.period_s
             self._i = 0
-            self._cycles += 1
         pieces = self._pieces
         i = self._i
         p = pieces[i]

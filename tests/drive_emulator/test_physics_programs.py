@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drive_emulator.axis import AxisMode, ServoAxis
 from drive_emulator.plant import Plant
@@ -108,3 +112,45 @@ def test_axis_runs_a_program_from_its_present_position_and_stops_with_the_ramp()
     assert ax.cmd_vel_mm_s == 0.0
     assert ax.cmd_pos_mm - start == pytest.approx(500.0, abs=1e-6)
     assert abs(ax.following_error_mm) < 1.0
+
+
+_pos = st.floats(min_value=1e-3, max_value=1e5, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(program=st.integers(0, 4), stroke=_pos, speed1=_pos, speed2=_pos,
+       accel=st.floats(min_value=1.0, max_value=1e6), dwell=st.floats(0.0, 2000.0),
+       step=_pos)
+def test_any_program_configuration_builds_a_bounded_profile_or_raises_program_error(
+        program, stroke, speed1, speed2, accel, dwell, step):
+    cfg = TestRunConfig(program=program, stroke_mm=stroke, speed1_mm_s=speed1,
+                        speed2_mm_s=speed2, accel_mm_s2=accel, dwell_ms=dwell, step_mm=step)
+    try:
+        prog = make_program(cfg)
+    except ProgramError as exc:
+        assert "\n" not in str(exc)
+        return
+    length = step if program == 3 else stroke
+    vmax = max(speed1, speed2) if program == 2 else speed1
+    dt = prog.period_s / 500.0
+    for _ in range(520):
+        x, v, a = prog.next(dt)
+        assert -1e-6 * length - 1e-9 <= x <= length * (1 + 1e-6) + 1e-9
+        assert abs(v) <= vmax * (1 + 1e-9) + 1e-9
+        assert abs(a) <= accel * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -1.0, 0.0])
+def test_non_finite_or_non_positive_sub_entries_are_refused(bad):
+    with pytest.raises(ProgramError, match="stroke_mm"):
+        make_program(TestRunConfig(stroke_mm=bad))
+
+
+def test_time_step_longer_than_the_period_stays_on_the_profile():
+    # 1 mm at 1000 mm/s^2: triangle of 2 x 31.6 ms; a 0.5 s step wraps several periods
+    prog = make_program(TestRunConfig(program=3, step_mm=1.0, accel_mm_s2=1000.0, dwell_ms=0.0))
+    for _ in range(10):
+        x, v, _ = prog.next(0.5)
+        assert -1e-9 <= x <= 1.0 + 1e-9
+        assert abs(v) <= math.sqrt(1000.0) + 1e-9
+    assert prog.cycles >= 10

@@ -116,3 +116,9 @@ def test_any_plant_input_builds_or_raises_plant_error_only(section, key, value):
         assert str(exc).split(":")[0] in (section, f"{section}.{key}") or "." in str(exc)
     else:
         assert isinstance(plant, Plant)
+
+
+def test_direct_construction_with_a_float_for_an_integer_field_is_refused():
+    from drive_emulator.plant import SensorParams
+    with pytest.raises(PlantError, match="sensor.encoder_counts_per_rev: must be an integer"):
+        Plant(sensor=SensorParams(encoder_counts_per_rev=1000.5))
