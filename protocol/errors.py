@@ -1,5 +1,7 @@
 """The protocol layer's exception tree and the SDO abort-code table (CiA 301).
 
+The table is the reference file's plus the three block-transfer codes 0x05040002-4.
+
 Every exception raised by ``protocol`` derives from :class:`ProtocolError`.
 A parser given malformed bytes raises :class:`FrameError` and nothing else.
 """
@@ -15,6 +17,9 @@ class SdoAbortCode(IntEnum):
     TOGGLE_NOT_ALTERNATED = 0x05030000
     TIMED_OUT = 0x05040000
     INVALID_COMMAND = 0x05040001
+    INVALID_BLOCK_SIZE = 0x05040002     # block transfer (CiA 301; not in the reference table)
+    INVALID_SEQUENCE = 0x05040003       # block transfer
+    CRC_ERROR = 0x05040004              # block transfer
     OUT_OF_MEMORY = 0x05040005
     UNSUPPORTED_ACCESS = 0x06010000
     READ_WRITE_ONLY = 0x06010001
@@ -41,6 +46,9 @@ ABORT_CODES: dict[int, str] = {
     0x05030000: "toggle bit not alternated",
     0x05040000: "SDO protocol timed out",
     0x05040001: "command specifier not valid or unknown",
+    0x05040002: "invalid block size (block mode only)",
+    0x05040003: "invalid sequence number (block mode only)",
+    0x05040004: "CRC error (block mode only)",
     0x05040005: "out of memory",
     0x06010000: "unsupported access to an object",
     0x06010001: "attempt to read a write-only object",

@@ -106,6 +106,72 @@ SDO_ABORT = cs.Struct(
     "code" / cs.Int32ul,
 )
 
+# --- SDO block upload (client ccs 5, server scs 6) -----------------------------
+# request byte 0: ccs(3) | reserved(2) | cc client CRC | cs(2): 0 initiate, 1 end,
+# 2 block acknowledge, 3 start upload
+SDO_BLOCK_UPLOAD_INITIATE = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(5, cs.BitsInteger(3)),
+        cs.Padding(2),
+        "cc" / cs.Flag,
+        "subcommand" / cs.Const(0, cs.BitsInteger(2)),
+    ),
+    "index" / cs.Int16ul,
+    "subindex" / cs.Int8ul,
+    "blksize" / cs.Int8ul,   # segments per block, 1..127
+    "pst" / cs.Int8ul,       # protocol switch threshold in bytes, 0 = no switch
+    cs.Padding(2),
+)
+SDO_BLOCK_UPLOAD_COMMAND = cs.Struct(   # start (3), acknowledge (2), end (1)
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(5, cs.BitsInteger(3)),
+        cs.Padding(3),
+        "subcommand" / cs.BitsInteger(2),
+    ),
+    "ackseq" / cs.Int8ul,    # acknowledge: last segment received in sequence
+    "blksize" / cs.Int8ul,   # acknowledge: size of the next block
+    cs.Padding(5),
+)
+# response byte 0: scs(3) | reserved(2) | sc server CRC | s size indicated | ss=0
+SDO_BLOCK_UPLOAD_INITIATE_RESPONSE = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(6, cs.BitsInteger(3)),
+        cs.Padding(2),
+        "sc" / cs.Flag,
+        "s" / cs.Flag,
+        "ss" / cs.Const(0, cs.BitsInteger(1)),
+    ),
+    "index" / cs.Int16ul,
+    "subindex" / cs.Int8ul,
+    "size" / cs.Int32ul,
+)
+# one segment of a block: c (no more segments) | seqno(7) 1..127, then 7 data bytes
+SDO_BLOCK_SEGMENT = cs.Struct(
+    "header" / cs.BitStruct("c" / cs.Flag, "seqno" / cs.BitsInteger(7)),
+    "data" / cs.Bytes(7),
+)
+# end: scs(3) | n(3) bytes of the last segment without data | reserved | ss=1
+SDO_BLOCK_UPLOAD_END = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(6, cs.BitsInteger(3)),
+        "n" / cs.BitsInteger(3),
+        cs.Padding(1),
+        "ss" / cs.Const(1, cs.BitsInteger(1)),
+    ),
+    "crc" / cs.Int16ul,
+    cs.Padding(5),
+)
+
+
+class BlockUploadCommand(IntEnum):
+    """Client sub-commands of block upload (bits 1-0 of byte 0)."""
+
+    INITIATE = 0
+    END = 1
+    ACKNOWLEDGE = 2
+    START = 3
+
+
 # --- NMT module control (COB-ID 0x000) ---------------------------------------
 NMT_COMMAND = cs.Struct(
     "command" / cs.Int8ul,

@@ -1,7 +1,10 @@
 """SDO server (device side) and SDO client (master side), CiA 301 section 7.2.4.
 
-Expedited and segmented upload and download. Block transfer is not
-implemented: a block request is answered with abort 0x05040001.
+Expedited and segmented upload and download, and block upload (with CRC).
+Block download is not implemented: its requests are answered with abort 0x05040001.
+A block upload sends a whole block of frames for one request, so only
+:meth:`SdoServer.handle_all` serves it; :meth:`SdoServer.handle` (one frame in,
+at most one out) answers block upload requests with 0x05040001.
 
 Server decisions where CiA 301 leaves room (documented in docs/protocol.md):
 - A request frame must be 8 bytes; a shorter one gets abort 0x05040001
@@ -79,10 +82,33 @@ def build_toggle(cs_: int, toggle: int) -> bytes:
     return f.build(f.SDO_TOGGLE, dict(command=dict(cs=cs_, t=toggle)))
 
 
+def crc16_ccitt(data: bytes, crc: int = 0) -> int:
+    """CRC of SDO block transfer (CiA 301): polynomial 0x1021, initial value 0, no reflection."""
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def build_block_upload_initiate(index: int, sub: int, blksize: int = 127, *, crc: bool = True,
+                                pst: int = 0) -> bytes:
+    return f.build(f.SDO_BLOCK_UPLOAD_INITIATE, dict(command=dict(cc=crc), index=index,
+                                                     subindex=sub, blksize=blksize, pst=pst))
+
+
+def build_block_upload_command(subcommand: int, ackseq: int = 0, blksize: int = 0) -> bytes:
+    return f.build(f.SDO_BLOCK_UPLOAD_COMMAND, dict(command=dict(subcommand=subcommand),
+                                                    ackseq=ackseq, blksize=blksize))
+
+
 class _Transfer(IntEnum):
     IDLE = 0
     DOWNLOAD = 10
     UPLOAD = 20
+    BLOCK_UPLOAD_INIT = 30     # initiate answered, waiting for "start"
+    BLOCK_UPLOAD = 31          # a block sent, waiting for its acknowledge
+    BLOCK_UPLOAD_END = 32      # end sent, waiting for the client's end response
 
 
 @dataclass(slots=True)
@@ -95,6 +121,11 @@ class _State:
     buffer: bytearray | None = None
     data: bytes = b""
     offset: int = 0
+    blksize: int = 0
+    crc: bool = False
+    block_start: int = 0       # offset of the first byte of the block in flight
+    block_sent: int = 0        # segments in that block
+    block_last: bool = False   # the block carries the last segment
 
 
 class SdoServer:
@@ -115,18 +146,36 @@ class SdoServer:
         return self._s.kind is not _Transfer.IDLE
 
     def handle(self, data: bytes) -> bytes | None:
-        """Answer one request (the payload of COB-ID 0x600+id). Never raises."""
+        """Answer one request (the payload of COB-ID 0x600+id) with at most one frame.
+
+        Never raises. Block upload requests get abort 0x05040001 (use handle_all).
+        """
+        data = bytes(data)
+        if len(data) == 8 and data[0] >> 5 == f.ClientCommand.BLOCK_UPLOAD:
+            with self._lock:
+                self._s = _State()
+                return build_abort(int.from_bytes(data[1:3], "little"), data[3],
+                                   SdoAbortCode.INVALID_COMMAND)
+        frames = self.handle_all(data)
+        return frames[0] if frames else None
+
+    def handle_all(self, data: bytes) -> list[bytes]:
+        """Answer one request with every frame it calls for, in order (none, one, or a
+        whole block of a block upload). Never raises."""
         with self._lock:
             try:
-                return self._handle(bytes(data))
+                out = self._handle(bytes(data))
             except SdoAbortError as exc:
                 self._s = _State()
-                return build_abort(exc.index, exc.subindex, exc.code)
+                return [build_abort(exc.index, exc.subindex, exc.code)]
             except Exception as exc:  # a hook's bug must not reach the bus
                 self.last_exception = exc
                 index, sub = self._s.index, self._s.sub
                 self._s = _State()
-                return build_abort(index, sub, SdoAbortCode.GENERAL)
+                return [build_abort(index, sub, SdoAbortCode.GENERAL)]
+        if out is None:
+            return []
+        return out if isinstance(out, list) else [out]
 
     def _abort(self, code: int, index: int | None = None, sub: int | None = None) -> bytes:
         index = self._s.index if index is None else index
@@ -153,7 +202,9 @@ class SdoServer:
             return self._initiate_upload(f.parse(f.SDO_ADDRESSED, data))
         if ccs == f.ClientCommand.UPLOAD_SEGMENT:
             return self._upload_segment(f.parse(f.SDO_TOGGLE, data))
-        # block upload (5), block download (6) and the undefined 7
+        if ccs == f.ClientCommand.BLOCK_UPLOAD:
+            return self._block_upload(data)
+        # block download (6) and the undefined 7
         index = int.from_bytes(data[1:3], "little")
         return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
 
@@ -203,7 +254,9 @@ class SdoServer:
 
     # --- upload --------------------------------------------------------------
     def _initiate_upload(self, req) -> bytes:
-        index, sub = req.index, req.subindex
+        return self._initiate_upload_of(req.index, req.subindex)
+
+    def _initiate_upload_of(self, index: int, sub: int) -> bytes:
         self._s = _State(index=index, sub=sub)
         data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
         if 1 <= len(data) <= 4:
@@ -227,6 +280,67 @@ class SdoServer:
         else:
             s.toggle ^= 1
         return frame
+
+
+    # --- block upload ----------------------------------------------------------
+    def _block_upload(self, data: bytes):
+        sub_cmd = data[0] & 0x03
+        s = self._s
+        if sub_cmd == f.BlockUploadCommand.INITIATE:
+            req = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE, data)
+            index, sub = req.index, req.subindex
+            self._s = _State(index=index, sub=sub)
+            if not 1 <= req.blksize <= 127:
+                raise SdoAbortError(SdoAbortCode.INVALID_BLOCK_SIZE, index, sub)
+            value = self.od.read_raw(index, sub)
+            if req.pst and len(value) <= req.pst:   # protocol switch: answer as a normal upload
+                return self._initiate_upload_of(index, sub)
+            self._s = _State(_Transfer.BLOCK_UPLOAD_INIT, index, sub, size=len(value), data=value,
+                             blksize=req.blksize, crc=req.command.cc)
+            return f.build(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, dict(
+                command=dict(sc=True, s=True), index=index, subindex=sub, size=len(value)))
+        cmd = f.parse(f.SDO_BLOCK_UPLOAD_COMMAND, data)
+        if sub_cmd == f.BlockUploadCommand.START:
+            if s.kind is not _Transfer.BLOCK_UPLOAD_INIT:
+                return self._abort(SdoAbortCode.INVALID_COMMAND)
+            return self._send_block(0)
+        if sub_cmd == f.BlockUploadCommand.ACKNOWLEDGE:
+            if s.kind is not _Transfer.BLOCK_UPLOAD:
+                return self._abort(SdoAbortCode.INVALID_COMMAND)
+            if cmd.ackseq > s.block_sent:
+                return self._abort(SdoAbortCode.INVALID_SEQUENCE)
+            if not 1 <= cmd.blksize <= 127:
+                return self._abort(SdoAbortCode.INVALID_BLOCK_SIZE)
+            s.blksize = cmd.blksize
+            if cmd.ackseq == s.block_sent and s.block_last:
+                n = (7 - len(s.data) % 7) % 7 if s.data else 7
+                crc = crc16_ccitt(s.data) if s.crc else 0
+                s.kind = _Transfer.BLOCK_UPLOAD_END
+                return f.build(f.SDO_BLOCK_UPLOAD_END, dict(command=dict(n=n), crc=crc))
+            # the next block, or a retransmission from the first segment not acknowledged
+            return self._send_block(s.block_start + 7 * cmd.ackseq)
+        # END: the client's end response closes the transfer, no answer
+        if s.kind is not _Transfer.BLOCK_UPLOAD_END:
+            return self._abort(SdoAbortCode.INVALID_COMMAND)
+        self._s = _State()
+        return None
+
+    def _send_block(self, start: int) -> list[bytes]:
+        s = self._s
+        frames = []
+        pos = start
+        last = False
+        for seqno in range(1, s.blksize + 1):
+            chunk = s.data[pos : pos + 7]
+            pos += 7
+            last = pos >= len(s.data)
+            frames.append(f.build(f.SDO_BLOCK_SEGMENT, dict(header=dict(c=last, seqno=seqno),
+                                                            data=chunk.ljust(7, b"\x00"))))
+            if last:
+                break
+        s.kind = _Transfer.BLOCK_UPLOAD
+        s.block_start, s.block_sent, s.block_last = start, len(frames), last
+        return frames
 
 
 class SdoClient:
@@ -315,29 +429,95 @@ class SdoClient:
         """Read the raw bytes of an object (expedited or segmented, as the server chooses)."""
         with self._lock:
             response = self._request(build_initiate_upload_request(index, sub), index, sub, retry=True)
-            self._expect(response, f.ServerCommand.INITIATE_UPLOAD, index, sub, addressed=True)
-            init = f.parse(f.SDO_INITIATE, response)
-            if init.command.e:
-                return init.data[: 4 - init.command.n] if init.command.s else init.data
-            size = int.from_bytes(init.data, "little") if init.command.s else None
+            return self._upload_after_initiate(response, index, sub)
+
+    def _upload_after_initiate(self, response: bytes, index: int, sub: int) -> bytes:
+        self._expect(response, f.ServerCommand.INITIATE_UPLOAD, index, sub, addressed=True)
+        init = f.parse(f.SDO_INITIATE, response)
+        if init.command.e:
+            return init.data[: 4 - init.command.n] if init.command.s else init.data
+        size = int.from_bytes(init.data, "little") if init.command.s else None
+        out = bytearray()
+        toggle = 0
+        while True:
+            seg = self._request(build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle), index, sub,
+                                retry=False)
+            self._expect(seg, f.ServerCommand.UPLOAD_SEGMENT, index, sub, addressed=False)
+            msg = f.parse(f.SDO_SEGMENT, seg)
+            if msg.command.t != toggle:
+                self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
+            out += msg.data[: 7 - msg.command.n]
+            if size is not None and len(out) > size:
+                self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
+            if msg.command.c:
+                break
+            toggle ^= 1
+        if size is not None and len(out) != size:
+            self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
+        return bytes(out)
+
+    def upload_block(self, index: int, sub: int, blksize: int = 127, *, crc: bool = True) -> bytes:
+        """Read an object with SDO block upload (CRC checked when both sides support it).
+
+        A server that switches to the normal protocol (answering with an initiate upload
+        response, as CiA 301 allows) is followed transparently. A lost segment is
+        re-requested through the block acknowledge.
+        """
+        if not 1 <= blksize <= 127:
+            raise ValueError(f"block size must be 1..127 segments, got {blksize}")
+        with self._lock:
+            request = build_block_upload_initiate(index, sub, blksize, crc=crc)
+            response = self._request(request, index, sub, retry=True)
+            if response[0] >> 5 == f.ServerCommand.INITIATE_UPLOAD:
+                return self._upload_after_initiate(response, index, sub)
+            if response[0] >> 5 != f.ServerCommand.BLOCK_UPLOAD or response[0] & 0x01:
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+            init = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, response)
+            if (init.index, init.subindex) != (index, sub):
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+            size = init.size if init.command.s else None
+            use_crc = crc and init.command.sc
+            self._drain()
+            self.port.send(self.rx_cobid, build_block_upload_command(f.BlockUploadCommand.START))
             out = bytearray()
-            toggle = 0
-            while True:
-                seg = self._request(build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle), index, sub,
-                                    retry=False)
-                self._expect(seg, f.ServerCommand.UPLOAD_SEGMENT, index, sub, addressed=False)
-                msg = f.parse(f.SDO_SEGMENT, seg)
-                if msg.command.t != toggle:
-                    self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
-                out += msg.data[: 7 - msg.command.n]
-                if size is not None and len(out) > size:
-                    self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
-                if msg.command.c:
-                    break
-                toggle ^= 1
+            finished = False
+            while not finished:
+                ackseq = 0
+                while True:
+                    frame = self._next_block_frame(index, sub)
+                    seg = f.parse(f.SDO_BLOCK_SEGMENT, frame)
+                    if seg.header.seqno == ackseq + 1:
+                        ackseq += 1
+                        out += seg.data
+                        finished = seg.header.c
+                    if seg.header.c or seg.header.seqno >= blksize:
+                        break
+                self.port.send(self.rx_cobid, build_block_upload_command(
+                    f.BlockUploadCommand.ACKNOWLEDGE, ackseq, blksize))
+            end = self._next_block_frame(index, sub)
+            if end[0] >> 5 != f.ServerCommand.BLOCK_UPLOAD or not end[0] & 0x01:
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+            msg = f.parse(f.SDO_BLOCK_UPLOAD_END, end)
+            del out[len(out) - msg.command.n:]
             if size is not None and len(out) != size:
                 self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
+            if use_crc and crc16_ccitt(bytes(out)) != msg.crc:
+                self._fail(index, sub, SdoAbortCode.CRC_ERROR)
+            self.port.send(self.rx_cobid, build_block_upload_command(f.BlockUploadCommand.END))
             return bytes(out)
+
+    def _next_block_frame(self, index: int, sub: int) -> bytes:
+        frame = self._wait()
+        if frame is None:
+            self._send_abort(index, sub, SdoAbortCode.TIMED_OUT)
+            raise SdoTimeoutError(f"node {self.node_id}: block upload of 0x{index:04X}:{sub:02X} "
+                                  f"stalled (no frame within {self.timeout} s)")
+        if len(frame) != 8:
+            self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+        if frame[0] == 0x80:   # an abort (a segment never has sequence number 0)
+            msg = f.parse(f.SDO_ABORT, frame)
+            raise SdoAbortError(msg.code, msg.index, msg.subindex)
+        return frame
 
     def download(self, index: int, sub: int, data: bytes) -> None:
         """Write raw bytes: expedited for 1..4 bytes, segmented (size indicated) otherwise."""

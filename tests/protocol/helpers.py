@@ -39,8 +39,10 @@ class LoopPort:
     from 0) silences the server for those requests to exercise timeouts and retries.
     """
 
-    def __init__(self, server=None) -> None:
+    def __init__(self, server=None, *, multi: bool = False, tamper=None) -> None:
         self.server = server
+        self.multi = multi          # serve with handle_all (block upload)
+        self.tamper = tamper        # tamper(request_number, frames) -> frames
         self.sent: list[tuple[int, bytes]] = []
         self.received: list[tuple[int, bytes]] = []
         self.subs: dict = {}
@@ -58,11 +60,18 @@ class LoopPort:
             return
         n = self._n
         self._n += 1
-        response = self.server.handle(data)
+        if self.multi:
+            frames = self.server.handle_all(data)
+        else:
+            response = self.server.handle(data)
+            frames = [] if response is None else [response]
         if n in self.replace:
-            response = self.replace[n]
-        if response is None or n in self.drop:
+            frames = [self.replace[n]]
+        if self.tamper is not None:
+            frames = self.tamper(n, frames)
+        if n in self.drop:
             return
-        self.received.append((self.server.tx_cobid, response))
-        for fn in self.subs.get(self.server.tx_cobid, []):
-            fn(self.server.tx_cobid, response, 0.0)
+        for response in frames:
+            self.received.append((self.server.tx_cobid, response))
+            for fn in self.subs.get(self.server.tx_cobid, []):
+                fn(self.server.tx_cobid, response, 0.0)

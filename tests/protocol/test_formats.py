@@ -28,6 +28,19 @@ VALUES = {
     "SDO_TOGGLE": st.fixed_dictionaries(dict(
         command=st.fixed_dictionaries(dict(cs=st.integers(0, 7), t=bit)))),
     "SDO_ABORT": st.fixed_dictionaries(dict(command=st.just({}), index=u16, subindex=u8, code=u32)),
+    "SDO_BLOCK_UPLOAD_INITIATE": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(cc=st.booleans())), index=u16, subindex=u8,
+        blksize=u8, pst=u8)),
+    "SDO_BLOCK_UPLOAD_COMMAND": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(subcommand=st.integers(0, 3))), ackseq=u8, blksize=u8)),
+    "SDO_BLOCK_UPLOAD_INITIATE_RESPONSE": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(sc=st.booleans(), s=st.booleans())), index=u16,
+        subindex=u8, size=u32)),
+    "SDO_BLOCK_SEGMENT": st.fixed_dictionaries(dict(
+        header=st.fixed_dictionaries(dict(c=st.booleans(), seqno=st.integers(0, 127))),
+        data=st.binary(min_size=7, max_size=7))),
+    "SDO_BLOCK_UPLOAD_END": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(n=st.integers(0, 7))), crc=u16)),
     "NMT_COMMAND": st.fixed_dictionaries(dict(command=u8, node=u8)),
     "HEARTBEAT": st.fixed_dictionaries(dict(toggle=bit, state=st.integers(0, 127))),
     "SYNC_COUNTER": st.fixed_dictionaries(dict(counter=u8)),
@@ -35,6 +48,8 @@ VALUES = {
     "PDO_MAPPING_ENTRY": st.fixed_dictionaries(dict(bits=u8, subindex=u8, index=u16)),
 }
 SIZES = {"SDO_INITIATE": 8, "SDO_ADDRESSED": 8, "SDO_SEGMENT": 8, "SDO_TOGGLE": 8, "SDO_ABORT": 8,
+         "SDO_BLOCK_UPLOAD_INITIATE": 8, "SDO_BLOCK_UPLOAD_COMMAND": 8,
+         "SDO_BLOCK_UPLOAD_INITIATE_RESPONSE": 8, "SDO_BLOCK_SEGMENT": 8, "SDO_BLOCK_UPLOAD_END": 8,
          "NMT_COMMAND": 2, "HEARTBEAT": 1, "SYNC_COUNTER": 1, "EMCY": 8, "PDO_MAPPING_ENTRY": 4}
 
 
@@ -59,8 +74,11 @@ def test_format_round_trip_parse_build_size(name, data):
     raw = f.build(fmt, value)
     assert len(raw) == fmt.sizeof() == SIZES[name]
     parsed = strip(f.parse(fmt, raw))
-    if name == "SDO_ABORT":
-        value = dict(value, command={"cs": 4})
+    consts = {"SDO_ABORT": {"cs": 4}, "SDO_BLOCK_UPLOAD_INITIATE": {"cs": 5, "subcommand": 0},
+              "SDO_BLOCK_UPLOAD_COMMAND": {"cs": 5}, "SDO_BLOCK_UPLOAD_INITIATE_RESPONSE": {"cs": 6, "ss": 0},
+              "SDO_BLOCK_UPLOAD_END": {"cs": 6, "ss": 1}}
+    if name in consts:   # cs.Const fields come back from parse
+        value = dict(value, command=dict(value["command"], **consts[name]))
     assert parsed == value
     assert f.build(fmt, parsed) == raw
 

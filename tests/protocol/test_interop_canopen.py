@@ -52,14 +52,13 @@ def eds_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def our_device(channel):
-    """Our SDO server on its own bus, answering 0x605 on 0x585."""
+    """Our SDO server on its own bus, answering 0x605 on 0x585 (handle_all: block upload too)."""
     od = full_od()
     server = SdoServer(od, NODE)
     port = CanPort(can.Bus(interface="virtual", channel=channel), owns_bus=True)
 
     def serve(cid, data, t):
-        response = server.handle(data)
-        if response is not None:
+        for response in server.handle_all(data):
             port.send(server.tx_cobid, response)
 
     port.subscribe(server.rx_cobid, serve)
@@ -96,6 +95,13 @@ def test_canopen_remote_node_segmented_300_bytes_both_ways(canopen_master, our_d
     our_device.set((0x2000, 0), blob[::-1])
     assert canopen_master.sdo.upload(0x2000, 0) == blob[::-1]
     assert canopen_master.sdo[0x1008].raw == "servotune emu"
+
+
+def test_canopen_remote_node_block_upload_300_bytes_with_crc(canopen_master, our_device):
+    blob = bytes((i * 53 + 1) & 0xFF for i in range(300))
+    our_device.set((0x2000, 0), blob)
+    with canopen_master.sdo.open(0x2000, 0, "rb", block_transfer=True) as stream:
+        assert stream.read() == blob
 
 
 @pytest.mark.parametrize("action,code", [
@@ -161,6 +167,13 @@ def test_our_client_segmented_300_bytes_with_canopen_local_node(our_client, loca
     assert local_node.sdo[0x2000].raw == blob
     assert our_client.upload(0x2000, 0) == blob
     assert our_client.upload(0x1008, 0) == b"servotune emu"
+
+
+def test_our_block_upload_follows_canopen_local_node_protocol_switch(our_client, local_node):
+    # canopen's server answers a block upload with a normal upload (CiA 301 allows the switch)
+    blob = bytes(range(100, 250))
+    local_node.sdo[0x2000].raw = blob
+    assert our_client.upload_block(0x2000, 0) == blob
 
 
 def test_our_client_gets_canopen_local_node_abort_as_sdo_abort_error(our_client):

@@ -81,6 +81,30 @@ def test_10000_random_frames_server_stays_up_and_answers_every_sdo_request():
     assert server.last_exception is None
 
 
+def test_10000_random_frames_into_handle_all_block_upload_included():
+    od, server = device()
+    indices = [o.index for o in od.objects()]
+    rng = random.Random(7)
+    answered = 0
+    for _ in range(10_000):
+        can_id, data = random_frame(rng, indices)
+        if can_id != server.rx_cobid:
+            continue
+        if data and rng.random() < 0.3:      # steer towards block upload (ccs 5)
+            data = bytes([0xA0 | (data[0] & 0x1F)]) + data[1:]
+        frames = server.handle_all(data)
+        silent_ok = data and (data[0] >> 5 == 4 or (data[0] >> 5 == 5 and len(data) == 8
+                                                     and data[0] & 0x03 == 1))
+        assert frames or silent_ok, data.hex()
+        for frame in frames:
+            assert len(frame) == 8
+            if frame[0] == 0x80:      # an abort (block segments never carry seqno 0)
+                assert int.from_bytes(frame[4:8], "little") in ABORT_CODES
+        answered += bool(frames)
+    assert answered > 4000
+    assert server.last_exception is None
+
+
 @given(frames=st.lists(st.binary(max_size=8), max_size=20))
 def test_any_sequence_of_frames_gets_valid_answers_and_never_raises(frames):
     od, server = device()
