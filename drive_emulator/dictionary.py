@@ -23,6 +23,8 @@ Manufacturer objects: drive parameters 0x3003..0x3222 (from ``params.PARAMETERS`
 
 from __future__ import annotations
 
+import dataclasses
+
 from protocol.cobid import (check_node_id, emcy_cobid, rpdo_cobid, sdo_rx_cobid, sdo_tx_cobid,
                             tpdo_cobid)
 from protocol.od import Access, DataType, ObjectDictionary, ObjectType, OdEntry
@@ -262,6 +264,22 @@ def _pdo_objects(od: ObjectDictionary, node_id: int) -> None:
     for n, mapping, trans_type in DEFAULT_RPDOS:
         set_default_mapping(od, "rpdo", n, list(mapping), cobid=rpdo_cobid(n, node_id),
                             trans_type=trans_type)
+    _values_become_defaults(od, [0x1400 + k for k in range(N_PDOS)]
+                            + [0x1600 + k for k in range(N_PDOS)]
+                            + [0x1800 + k for k in range(N_PDOS)]
+                            + [0x1A00 + k for k in range(N_PDOS)])
+
+
+def _values_become_defaults(od: ObjectDictionary, indices: list[int]) -> None:
+    """Make the configured PDO values the entries' defaults, so the EDS documents the default
+    mapping. protocol.pdo.set_default_mapping stores values only and ObjectDictionary has no
+    public way to change a default, hence the direct replacement of the frozen entries."""
+    for index in indices:
+        for entry in od.subentries(index):
+            key = (entry.index, entry.subindex)
+            value = od.get(key)
+            if value != entry.default:
+                od._entries[key] = dataclasses.replace(entry, default=value)
 
 
 def build_dictionary(node_id: int = 1) -> ObjectDictionary:
