@@ -2,7 +2,11 @@
 
 Every format is a module-level constant. CANopen is little-endian. A
 ``cs.BitStruct`` reads the most significant bit first, so the SDO command
-bytes are declared from bit 7 down. :func:`parse` turns every construct
+bytes are declared from bit 7 down. The command specifier is a plain 3-bit field
+here, not a ``cs.Enum``: one layout serves a client request and a server response
+whose specifiers mean different things (SDO_INITIATE is both the initiate download
+request, ccs 1, and the initiate upload response, scs 2), so the two IntEnums below
+name the values and the services dispatch on them. :func:`parse` turns every construct
 failure (short frame, bad constant, unknown enum value) into
 :class:`protocol.errors.FrameError`, the only exception a parser raises.
 """

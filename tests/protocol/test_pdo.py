@@ -208,3 +208,23 @@ def test_scheduler_rpdo_event_applies_now_sync_applies_at_next_sync(od):
     assert not sched.on_rpdo(0x405, h("00"))    # RPDO3 not valid
     assert sched.on_rpdo(0x205, h("06"))        # too short: recorded, not raised
     assert sched.errors[-1].emcy_code == 0x8210
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=60)
+@given(raw=st.binary(max_size=8))
+def test_random_bytes_into_unpack_raise_only_pdo_error_and_round_trip_when_accepted(raw):
+    from .helpers import sample_od
+    od = sample_od()
+    add_cia402_objects(od)
+    add_pdo_objects(od, 5)
+    set_default_mapping(od, "rpdo", 1, [(0x6040, 0, 16), (0x60FF, 0, 32), (0x6060, 0, 8)])
+    set_default_mapping(od, "tpdo", 1, [(0x6040, 0, 16), (0x60FF, 0, 32), (0x6060, 0, 8)])
+    try:
+        unpack_pdo(od, "rpdo", 1, raw)
+    except PdoError:
+        return
+    # accepted: the same mapping packed as a TPDO gives the first 7 bytes back
+    assert pack_pdo(od, "tpdo", 1) == raw[:7]
