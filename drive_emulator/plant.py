@@ -85,7 +85,7 @@ class DisturbanceParams:
     | bump_torque_pct | % rated | 10 | peak extra friction at a bump centre |
     | bump_width_mm | mm | 40 | full width of a raised-cosine bump |
     | cogging_pct | % rated | 0.3 | amplitude of the sinusoidal cogging torque |
-    | cogging_cycles_per_rev | 1/rev | 10 | cogging periods per motor revolution |
+    | cogging_cycles_per_rev | 1/rev | 24 | cogging periods per motor revolution (8 poles, 12 slots) |
     | noise_pct | % rated | 0.8 | standard deviation of white load torque per servo step |
     | seed | - | 1 | seed of the noise generator |
     """
@@ -94,7 +94,7 @@ class DisturbanceParams:
     bump_torque_pct: float = 10.0
     bump_width_mm: float = 40.0
     cogging_pct: float = 0.3
-    cogging_cycles_per_rev: int = 10
+    cogging_cycles_per_rev: int = 24
     noise_pct: float = 0.8
     seed: int = 1
 
