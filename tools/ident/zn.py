@@ -51,12 +51,11 @@ def ultimate_gain(plant: PlantModel, period_s: float, io_delay_cycles: int = 1) 
         raise IdentError("the model's position loop never reaches -180 degrees below Nyquist: "
                          "no ultimate gain")
     lo, hi = w[below[0] - 1], w[below[0]]
+    w0, ph0 = lo, ph[below[0] - 1]      # a point above -180 degrees, phase known unwrapped
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        # unwrap relative to the bracket's low end, whose phase is above -180 degrees
-        pm = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, np.array([lo, mid]))))
-        phase_mid = ph[below[0] - 1] + (pm[1] - pm[0])
-        if phase_mid > -math.pi:
+        pm = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, np.array([w0, mid]))))
+        if ph0 + (pm[1] - pm[0]) > -math.pi:
             lo = mid
         else:
             hi = mid
