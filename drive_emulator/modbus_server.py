@@ -179,33 +179,31 @@ class DriveRegisters:
         return out
 
     def _write(self, address: int, registers: Sequence[int]) -> None:
+        # Checked in the order Modbus defines (address before value, both before execution),
+        # for every value of the request before anything is stored.
         rows = self._span(Table.HOLDING, address, len(registers))
-        staged: list[tuple[RegisterDef, bytes]] = []
+        entries = [self._call(row, lambda: self.od.check_writable(row.index, row.subindex))
+                   for row in rows]
+        pending: list[tuple[RegisterDef, bytes]] = []
         pos = 0
-        for row in rows:
+        for row, entry in zip(rows, entries):
             words = list(registers[pos:pos + row.words])
             pos += row.words
             try:
                 value = value_from_registers(row, words)
             except MapValueError as exc:
                 raise RegisterAccessError(ExcCodes.ILLEGAL_VALUE, str(exc)) from None
-            self._check_range(row, value)
-            staged.append((row, value.to_bytes(_byte_size(row), "little", signed=value < 0)))
-        for row, data in staged:
+            if ((entry.min is not None and value < entry.min)
+                    or (entry.max is not None and value > entry.max)
+                    or (entry.allowed and value not in entry.allowed)):
+                raise RegisterAccessError(ExcCodes.ILLEGAL_VALUE,
+                                          f"{row.name}: {value} outside {entry.min}..{entry.max}")
+            pending.append((row, value.to_bytes(_byte_size(row), "little", signed=value < 0)))
+        # write_raw validates again and runs the device's hooks, exactly as for SDO
+        for row, data in pending:
             self._call(row, lambda: self.od.write_raw(row.index, row.subindex, data))
 
     # -- helpers -------------------------------------------------------------------------
-    def _check_range(self, row: RegisterDef, value: int) -> None:
-        """The entry's declared range, checked before anything of a request is stored (the
-        dictionary checks it again, with the device's hooks, in write_raw)."""
-        entry = self._call(row, lambda: self.od.entry((row.index, row.subindex)))
-        if ((entry.min is not None and value < entry.min)
-                or (entry.max is not None and value > entry.max)
-                or (entry.allowed and value not in entry.allowed)):
-            raise RegisterAccessError(
-                ExcCodes.ILLEGAL_VALUE,
-                f"{row.name}: {value} outside {entry.min}..{entry.max}")
-
     def _call(self, row: RegisterDef, fn):
         try:
             return fn()

@@ -314,6 +314,12 @@ def test_fc16_with_one_bad_value_stores_nothing(drive):
     assert drive.od.get(0x3100) == 500 and drive.od.get(0x3101) == 750
 
 
+def test_fc16_over_a_read_only_value_answers_02_before_any_range_check(drive):
+    # 102 discard (wo, only 1 allowed) then 103 the read-only counter: 02 wins, nothing stored
+    assert code_of(drive.client.write_registers(102, [5, 1], device_id=NODE)) == 2
+    assert code_of(drive.client.write_registers(102, [1, 1], device_id=NODE)) == 2
+
+
 def test_log_read_seq_outside_the_log_answers_exception_03(drive):
     drive.append_records(5)
     assert code_of(drive.client.write_registers(300, [0, 6], device_id=NODE)) == 3
