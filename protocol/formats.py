@@ -207,13 +207,18 @@ PDO_MAPPING_ENTRY = cs.Struct(
 )
 
 
+_SIZES: dict[int, int] = {}   # id(format) -> size in bytes (sizeof() walks the whole tree)
+
+
 def parse(fmt: cs.Construct, data: bytes, *, exact: bool = True):
     """Parse ``data`` with ``fmt``; any failure (or a wrong length when ``exact``) -> FrameError."""
     raw = bytes(data)
-    try:
-        size = fmt.sizeof()
-    except cs.ConstructError as exc:  # pragma: no cover - every format here is fixed size
-        raise FrameError(f"format has no fixed size: {exc}") from None
+    size = _SIZES.get(id(fmt))
+    if size is None:
+        try:
+            size = _SIZES[id(fmt)] = fmt.sizeof()
+        except cs.ConstructError as exc:  # pragma: no cover - every format here is fixed size
+            raise FrameError(f"format has no fixed size: {exc}") from None
     if exact and len(raw) != size:
         raise FrameError(f"expected {size} bytes, got {len(raw)}")
     if len(raw) < size:

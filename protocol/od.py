@@ -254,6 +254,12 @@ class ObjectDictionary:
         entry = dataclasses.replace(entry, data_type=DataType(entry.data_type),
                                     allowed=tuple(entry.allowed))
         self._check_value(entry, entry.default, for_default=True)
+        if entry.data_type is DataType.REAL32:
+            try:
+                encode_value(DataType.REAL32, entry.default)
+            except FrameError:
+                raise ValueError(f"default {entry.default!r} does not fit REAL32 at "
+                                 f"0x{key[0]:04X}:{key[1]:02X}") from None
         self._entries[key] = entry
         self._values[key] = entry.default
         self._names.setdefault(dotted, key)
@@ -387,8 +393,9 @@ class ObjectDictionary:
         entry = self._entries[k]
         if entry.data_type is DataType.BOOLEAN and not isinstance(value, bool) and value in (0, 1):
             value = bool(value)
-        if entry.data_type is DataType.REAL32 and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        if entry.data_type is DataType.REAL32 and isinstance(value, (int, float)) and not isinstance(value, bool):
+            # store what the bus will carry: the value rounded to float32 (too big -> 0x06090030)
+            value = decode_value(DataType.REAL32, self.encode(entry, value))
         if entry.data_type is DataType.DOMAIN and isinstance(value, bytearray):
             value = bytes(value)
         self._check_value(entry, value)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import TYPE_CHECKING
@@ -351,7 +352,9 @@ class SdoClient:
     during a segmented transfer gets abort 0x05040000 and the client raises
     SdoTimeoutError (re-sending a segment would break the toggle sequence).
     On its own protocol errors the client sends the abort frame (CiA 301) and
-    raises SdoAbortError with that code.
+    raises SdoAbortError with that code. An initiate response or abort that names
+    another object is a late answer to an earlier transfer: it is skipped (counted in
+    ``stale_frames``) and the client keeps waiting within the same timeout.
     """
 
     def __init__(self, port: "CanPort", node_id: int, timeout: float = 0.5, retries: int = 2) -> None:
@@ -367,6 +370,7 @@ class SdoClient:
         self.tx_cobid = sdo_tx_cobid(node_id)  # the server answers here
         self._responses: queue.Queue[bytes] = queue.Queue()
         self._lock = threading.Lock()  # one transfer at a time
+        self.stale_frames = 0  # responses skipped because they named another object
         self._unsubscribe = port.subscribe(self.tx_cobid, self._on_frame)
 
     def close(self) -> None:
@@ -394,14 +398,33 @@ class SdoClient:
         for _ in range(attempts):
             self._drain()
             self.port.send(self.rx_cobid, frame)
-            response = self._wait()
-            if response is not None:
+            deadline = time.monotonic() + self.timeout
+            while (remaining := deadline - time.monotonic()) > 0:
+                try:
+                    response = self._responses.get(timeout=remaining)
+                except queue.Empty:
+                    break
+                if self._stale(response, index, sub):
+                    self.stale_frames += 1
+                    continue
                 return self._check_abort(response, index, sub)
         if not retry:
             self._send_abort(index, sub, SdoAbortCode.TIMED_OUT)
         raise SdoTimeoutError(
             f"node {self.node_id}: no SDO response for 0x{index:04X}:{sub:02X} within "
             f"{self.timeout} s ({attempts} attempt{'s' if attempts > 1 else ''})")
+
+    @staticmethod
+    def _stale(response: bytes, index: int, sub: int) -> bool:
+        """A response that names another object (initiate responses and aborts carry the
+        multiplexer) belongs to an earlier transfer, e.g. a late answer after a timeout."""
+        if len(response) != 8:
+            return False
+        scs = response[0] >> 5
+        addressed = scs in (f.ServerCommand.ABORT, f.ServerCommand.INITIATE_UPLOAD,
+                            f.ServerCommand.INITIATE_DOWNLOAD) or (
+            scs == f.ServerCommand.BLOCK_UPLOAD and not response[0] & 0x01)
+        return addressed and (int.from_bytes(response[1:3], "little"), response[3]) != (index, sub)
 
     def _check_abort(self, response: bytes, index: int, sub: int) -> bytes:
         if len(response) != 8:

@@ -191,3 +191,20 @@ def test_write_raw_random_bytes_raises_only_sdo_abort(dt, raw, sub):
         od.write_raw(0x2000, sub, raw)
     except SdoAbortError as exc:
         assert exc.code in (0x06090011, 0x06070012, 0x06070013, 0x06090030)
+
+
+def test_real32_set_stores_the_float32_value_the_bus_carries():
+    od = sample_od()
+    od.set("Gain", 2.1)
+    assert od.get("Gain") == struct.unpack("<f", struct.pack("<f", 2.1))[0]
+    assert od.get("Gain") != 2.1
+
+
+def test_real32_beyond_float32_range_aborts_06090030():
+    od = ObjectDictionary()
+    od.add(OdEntry(0x2000, 0, "x", DataType.REAL32, Access.RW, 0.0))
+    with pytest.raises(SdoAbortError) as info:
+        od.set((0x2000, 0), 1e39)
+    assert info.value.code == 0x06090030
+    with pytest.raises(ValueError):
+        ObjectDictionary().add(OdEntry(0x2000, 0, "y", DataType.REAL32, Access.RW, 1e39))

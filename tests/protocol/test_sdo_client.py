@@ -111,8 +111,26 @@ def test_server_toggle_error_makes_client_abort_05030000(port):
     assert sent(port)[-1] == "80 08 10 00 00 00 03 05"
 
 
-def test_wrong_index_in_response_makes_client_abort_05040001(port):
+def test_response_naming_another_object_is_skipped_as_stale_then_retried(port, od):
+    # the first answer is a late one for 0x1018:00; the client ignores it and re-sends
     port.replace = {0: h("4b 18 10 00 01 00 00 00")}
+    od.set((0x1017, 0), 9)
+    client = SdoClient(port, 5, timeout=0.05)
+    assert client.read(0x1017, 0, DataType.UNSIGNED16) == 9
+    assert client.stale_frames == 1
+    assert sent(port) == ["40 17 10 00 00 00 00 00"] * 2
+
+
+def test_late_abort_for_another_object_does_not_fail_the_transfer(port, od):
+    port.replace = {0: h("80 00 00 00 01 00 04 05")}   # e.g. the answer to an empty frame
+    od.set((0x1017, 0), 3)
+    client = SdoClient(port, 5, timeout=0.05)
+    assert client.read(0x1017, 0, DataType.UNSIGNED16) == 3
+    assert client.stale_frames == 1
+
+
+def test_wrong_command_in_response_makes_client_abort_05040001(port):
+    port.replace = {0: h("60 17 10 00 00 00 00 00")}   # a download response to an upload
     with pytest.raises(SdoAbortError) as info:
         SdoClient(port, 5, timeout=0.05).upload(0x1017, 0)
     assert info.value.code == 0x05040001
