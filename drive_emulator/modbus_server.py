@@ -422,3 +422,12 @@ def start_modbus_server(od: ObjectDictionary, unit_id: int, host: str = DEFAULT_
         raise ModbusServerError(f"Modbus server on {host}:{port} did not start within 10 s")
     return ModbusServerHandle(host, state["port"], int(unit_id), thread, state["loop"],
                               state["server"])
+
+
+def start_drive_modbus_server(drive, host: str = DEFAULT_HOST,
+                              port: int = DEFAULT_PORT) -> ModbusServerHandle:
+    """Serve a running ``drive_emulator.device.DriveEmulator``: its dictionary, unit id = its
+    node id, requests serialised with its control loop by the lock its thread holds while it
+    handles frames and steps the axis (``DriveEmulator._lock``; the device offers no public
+    name for it yet)."""
+    return start_modbus_server(drive.dictionary, drive.node_id, host, port, lock=drive._lock)

@@ -18,7 +18,7 @@ import pytest
 from drive_emulator.device import DriveEmulator
 from drive_emulator.dictionary import build_dictionary
 from drive_emulator.modbus_map import REGISTER_MAP
-from drive_emulator.modbus_server import start_modbus_server
+from drive_emulator.modbus_server import start_drive_modbus_server
 from protocol.canbus import CanPort
 from protocol.od import DataType
 from protocol.sdo import SdoClient
@@ -35,7 +35,7 @@ def emulator():
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel)
     drive = DriveEmulator(drive_bus, NODE, timing="realtime", seed=1).start()
-    handle = start_modbus_server(drive.dictionary, NODE, "127.0.0.1", 0, lock=drive._lock)
+    handle = start_drive_modbus_server(drive, "127.0.0.1", 0)
     port = CanPort(master_bus)
     drive.sdo = SdoClient(port, NODE, timeout=1.0)
     drive.handle = handle
@@ -111,3 +111,9 @@ def test_bad_frames_do_not_stop_the_drives_control_loop(emulator):
     assert emulator.running and emulator.sim_time_s > t0
     assert emulator.client.read_holding_registers(2, count=1, device_id=NODE).registers == [500]
     assert emulator.sdo.read(0x3100, 0, DataType.UNSIGNED16) == 500
+
+
+def test_drive_server_answers_as_the_node_id_on_loopback(emulator):
+    assert emulator.handle.unit_id == NODE and emulator.handle.host == "127.0.0.1"
+    response = emulator.client.read_holding_registers(406, count=2, device_id=NODE)
+    assert response.registers == [0, NODE]  # serial number = node id

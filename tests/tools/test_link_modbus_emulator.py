@@ -13,7 +13,7 @@ import can
 import pytest
 
 from drive_emulator.device import DriveEmulator
-from drive_emulator.modbus_server import start_modbus_server
+from drive_emulator.modbus_server import start_drive_modbus_server
 from tools.link_canopen import CanopenLink, state_name
 from tools.link_modbus import ModbusLink
 from tools.profile import DriveProfile
@@ -27,7 +27,7 @@ def links():
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel)
     drive = DriveEmulator(drive_bus, NODE, timing="realtime", seed=1).start()
-    handle = start_modbus_server(drive.dictionary, NODE, "127.0.0.1", 0, lock=drive._lock)
+    handle = start_drive_modbus_server(drive, "127.0.0.1", 0)
     profile = DriveProfile.default()
     modbus = ModbusLink("127.0.0.1", handle.port, NODE, profile, retries=0)
     canopen = CanopenLink(master_bus, NODE, profile, interface_desc="virtual")
