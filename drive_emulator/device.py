@@ -967,7 +967,10 @@ class DriveEmulator:
             def consumer(value: int, sub=sub) -> None:
                 entries = [od.get((0x1016, s)) for s in range(1, 5)]
                 entries[sub - 1] = value
-                self._hb_consumer.configure(entries)
+                try:
+                    self._hb_consumer.configure(entries)
+                except SdoAbortError as exc:     # name the sub-index that was written
+                    raise SdoAbortError(exc.code, 0x1016, sub, exc.detail) from None
             od.on_write((0x1016, sub), consumer)
 
         od.on_write(0x6040, self._on_controlword)
