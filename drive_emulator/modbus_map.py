@@ -19,6 +19,7 @@ Conventions (documented in docs/modbus.md, the CSV is ``docs/modbus_register_map
 
 from __future__ import annotations
 
+import csv
 import io
 from dataclasses import dataclass
 from enum import Enum
@@ -271,8 +272,6 @@ def _cells(row: RegisterDef) -> tuple[str, ...]:
 
 def register_map_csv(rows: tuple[RegisterDef, ...] = REGISTER_MAP) -> str:
     """The register map as CSV text (the content of docs/modbus_register_map.csv)."""
-    import csv
-
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(CSV_HEADER)

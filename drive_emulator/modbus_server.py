@@ -254,7 +254,9 @@ _TABLE_FOR_FC = {3: Table.HOLDING, 4: Table.INPUT, 23: Table.HOLDING}
 class _DriveContext(ModbusServerContext):
     """pymodbus server context over one DriveRegisters at one unit id (no deprecated blocks)."""
 
-    def __init__(self, registers: DriveRegisters, unit_id: int) -> None:  # noqa: no super()
+    def __init__(self, registers: DriveRegisters, unit_id: int) -> None:
+        # ModbusServerContext.__init__ is not called: it builds pymodbus's (deprecated) data
+        # blocks, and this context answers from the dictionary instead.
         self.registers = registers
         self.unit_id = unit_id
         self.old_simulator = True  # pymodbus: use this object's async_getValues/setValues
