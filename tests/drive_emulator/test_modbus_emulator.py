@@ -117,3 +117,18 @@ def test_drive_server_answers_as_the_node_id_on_loopback(emulator):
     assert emulator.handle.unit_id == NODE and emulator.handle.host == "127.0.0.1"
     response = emulator.client.read_holding_registers(406, count=2, device_id=NODE)
     assert response.registers == [0, NODE]  # serial number = node id
+
+
+def test_every_readable_register_equals_the_sdo_upload_of_its_object(emulator):
+    # the drive is idle (power stage off), so live values do not change between the two reads
+    for row in REGISTER_MAP:
+        if row.access == "wo" or row.is_log_window:
+            continue
+        read = (emulator.client.read_holding_registers if row.table.value == "holding"
+                else emulator.client.read_input_registers)
+        regs = read(row.address, count=row.words, device_id=NODE).registers
+        sdo = emulator.sdo.upload(row.index, row.subindex)
+        signed = row.data_type.name.startswith("INTEGER")
+        wire = b"".join(r.to_bytes(2, "big") for r in regs)
+        assert int.from_bytes(wire, "big", signed=signed) == int.from_bytes(
+            sdo, "little", signed=signed), row.name
