@@ -444,8 +444,7 @@ class DriveEmulator:
         if can_id == 0x080:
             self._on_sync(data)
         elif can_id == self._sdo_rx:
-            response = self._sdo.handle(data)
-            if response is not None:
+            for response in self._sdo.handle_all(data):   # a block upload sends a block
                 self._send(self._sdo_tx, response)
         elif 0x701 <= can_id <= 0x77F:
             self._on_heartbeat(can_id, data)

@@ -123,7 +123,7 @@ def test_ten_thousand_consecutive_records_read_by_sequence_without_gap(rig):
         for _ in range(100):                            # 1 s simulated = 1000 new records
             master.bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
         while True:                                     # then everything new, by sequence
-            data = master.upload_raw(LOG, 2)
+            data = master.sdo.upload_block(LOG, 2)      # SDO block upload (CiA 301, CRC)
             if not data:
                 break
             assert len(data) % RECORD.itemsize == 0
@@ -169,8 +169,8 @@ def test_read_seq_advances_by_the_records_returned(rig):
     first = np.frombuffer(master.sdo.upload(LOG, 2), dtype=RECORD)
     assert list(first["seq"]) == list(range(20, 27))
     assert master.sdo.read(LOG, 1, U32) == 27
-    master.sdo.write(LOG, 1, 20, U32)                   # rewind re-reads the same bytes
-    again = np.frombuffer(master.sdo.upload(LOG, 2), dtype=RECORD)
+    master.sdo.write(LOG, 1, 20, U32)                   # rewind re-reads the same bytes,
+    again = np.frombuffer(master.upload_raw(LOG, 2), dtype=RECORD)   # by a plain client too
     assert again.tobytes() == first.tobytes()
 
 
