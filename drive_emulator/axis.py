@@ -126,6 +126,21 @@ class ServoAxis:
         self._ad = ad
         self._bd = bd
         self._c = tuple(float(v) for v in np.concatenate([ad.ravel(), bd.ravel()]))
+        # softening spring (bilinear): beyond the break twist the spring is K/2 plus a constant
+        # torque pair F/2; that regime has its own exact matrices, chosen at each step start
+        soft = p.load.softening_torque_nm if not p.rigid else 0.0
+        if soft > 0.0:
+            a2, b2 = continuous_matrices(jm, jl, 0.5 * p.spring_nm_per_rad,
+                                         p.spring_damping_nm_s_per_rad,
+                                         p.load.viscous_friction_nm_s_per_rad, False)
+            ad2, bd2 = discretise(a2, b2, self.servo_dt_s)
+            self._c_soft = tuple(float(v) for v in np.concatenate([ad2.ravel(), bd2.ravel()]))
+            self._soft_break_rad = soft / p.spring_nm_per_rad
+            self._soft_half_nm = 0.5 * soft
+        else:
+            self._c_soft = self._c
+            self._soft_break_rad = math.inf
+            self._soft_half_nm = 0.0
         dt = self.servo_dt_s
         self._k_cur = 1.0 - math.exp(-2.0 * math.pi * p.motor.current_loop_bandwidth_hz * dt)
         self._k_velf = 1.0 - math.exp(-2.0 * math.pi * p.sensor.velocity_filter_hz * dt)
@@ -462,6 +477,11 @@ class ServoAxis:
         noise_nm = self._noise_nm
         trq_noise = self._trq_noise_pct
         sin = math.sin
+        (_s00, s01, s02, s03, _s10, s11, s12, s13, _s20, s21, s22, s23, _s30, s31, s32, s33,
+         r00, r01, r10, r11, r20, r21, r30, r31) = self._c_soft
+        soft_break = self._soft_break_rad
+        soft_half = self._soft_half_nm
+        half_dt = 0.5 * dt
         floor = math.floor
         kp1, kv1, ki1, kf1 = self._g1
         kp2, kv2, ki2, kf2 = self._g2
@@ -621,15 +641,29 @@ class ServoAxis:
                     fric += bump_table[j]
             t_load = noise_nm * noise_load[noise_i] - fric * s
             u0 = tm + cog_nm * sin(cog_n * th)
+
             act_trq = tm * pct_per_nm + trq_noise * noise_trq[noise_i]
             noise_i += 1
-            # ---- plant (exact ZOH)
-            th, wm, de, wl = (
-                th + a01 * wm + a02 * de + a03 * wl + b00 * u0 + b01 * t_load,
-                a11 * wm + a12 * de + a13 * wl + b10 * u0 + b11 * t_load,
-                a21 * wm + a22 * de + a23 * wl + b20 * u0 + b21 * t_load,
-                a31 * wm + a32 * de + a33 * wl + b30 * u0 + b31 * t_load,
-            )
+            # ---- plant (exact ZOH, in the spring regime of the predicted mid-step twist)
+            de_mid = de + half_dt * (wm - wl)
+            if -soft_break <= de_mid <= soft_break:
+                th, wm, de, wl = (
+                    th + a01 * wm + a02 * de + a03 * wl + b00 * u0 + b01 * t_load,
+                    a11 * wm + a12 * de + a13 * wl + b10 * u0 + b11 * t_load,
+                    a21 * wm + a22 * de + a23 * wl + b20 * u0 + b21 * t_load,
+                    a31 * wm + a32 * de + a33 * wl + b30 * u0 + b31 * t_load,
+                )
+            else:
+                # K/2 spring plus the constant pair F/2 (against the twist on the motor)
+                h = soft_half if de_mid > 0.0 else -soft_half
+                u0 -= h
+                t_load += h
+                th, wm, de, wl = (
+                    th + s01 * wm + s02 * de + s03 * wl + r00 * u0 + r01 * t_load,
+                    s11 * wm + s12 * de + s13 * wl + r10 * u0 + r11 * t_load,
+                    s21 * wm + s22 * de + s23 * wl + r20 * u0 + r21 * t_load,
+                    s31 * wm + s32 * de + s33 * wl + r30 * u0 + r31 * t_load,
+                )
             steps += 1
             done += 1
             # ---- supervision

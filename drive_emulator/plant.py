@@ -62,17 +62,19 @@ class LoadParams:
     | field | unit | default | meaning |
     |---|---|---|---|
     | inertia_ratio_pct | % | 90 | true load inertia / rotor inertia, referred to the motor |
-    | resonance_hz | Hz | 160 | free two-mass resonance sqrt(K (1/J_m + 1/J_l)) / 2 pi; 0 = rigid |
-    | damping_ratio | - | 0.048 | damping ratio of that mode (spring damper c = 2 zeta sqrt(K J_red)) |
+    | resonance_hz | Hz | 175 | free two-mass resonance sqrt(K (1/J_m + 1/J_l)) / 2 pi; 0 = rigid |
+    | damping_ratio | - | 0.05 | damping ratio of that mode (spring damper c = 2 zeta sqrt(K J_red)) |
     | coulomb_friction_nm | N m | 0.006 | load-side dry friction |
     | viscous_friction_nm_s_per_rad | N m s/rad | 2e-5 | load-side viscous friction (motor speed) |
+    | softening_torque_nm | N m | 0.05 | spring torque above which the incremental stiffness halves (a preloaded ball nut lifting off); 0 = linear spring |
     """
 
     inertia_ratio_pct: float = 90.0
-    resonance_hz: float = 160.0
-    damping_ratio: float = 0.048
+    resonance_hz: float = 175.0
+    damping_ratio: float = 0.05
     coulomb_friction_nm: float = 0.006
     viscous_friction_nm_s_per_rad: float = 2.0e-5
+    softening_torque_nm: float = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -327,6 +329,8 @@ def _validate(p: Plant) -> None:
            ld.coulomb_friction_nm)
     _check("load.viscous_friction_nm_s_per_rad", ld.viscous_friction_nm_s_per_rad >= 0,
            "must be >= 0", ld.viscous_friction_nm_s_per_rad)
+    _check("load.softening_torque_nm", ld.softening_torque_nm >= 0, "must be >= 0 (0 = linear)",
+           ld.softening_torque_nm)
     _check("disturbance.bump_torque_pct", d.bump_torque_pct >= 0, "must be >= 0",
            d.bump_torque_pct)
     _check("disturbance.bump_width_mm", d.bump_width_mm > 0, "must be > 0", d.bump_width_mm)

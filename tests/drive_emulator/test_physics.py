@@ -22,7 +22,8 @@ NO_FRICTION = {"coulomb_friction_nm": 0.0, "viscous_friction_nm_s_per_rad": 0.0}
 
 
 def plant(**load) -> Plant:
-    return Plant.from_dict({"load": {**NO_FRICTION, **load}, "disturbance": dict(QUIET),
+    load = {**NO_FRICTION, "softening_torque_nm": 0.0, **load}        # linear spring
+    return Plant.from_dict({"load": load, "disturbance": dict(QUIET),
                             "sensor": {"torque_noise_pct": 0.0}})
 
 
@@ -271,3 +272,40 @@ def test_speed_above_the_overspeed_limit_sets_the_flag():
     assert ax.overspeed
     # default limit: 6000 rpm x 20 mm = 2000 mm/s
     assert ServoAxis(plant())._overspeed_mm_s == pytest.approx(2000.0)
+
+
+def _free_frequency_hz(ax: ServoAxis, seconds: float) -> float:
+    dt = ax.servo_dt_s
+    n = int(seconds / dt)
+    tw = np.empty(n)
+    for i in range(n):
+        ax.step()
+        tw[i] = ax.twist_rad
+    idx = np.nonzero(np.signbit(tw[:-1]) != np.signbit(tw[1:]))[0]
+    tc = (idx + tw[idx] / (tw[idx] - tw[idx + 1])) * dt
+    return (len(tc) - 1) / (2.0 * (tc[-1] - tc[0]))
+
+
+def test_softening_spring_is_linear_below_and_tends_to_half_stiffness_far_above():
+    f_hz, ratio, soft = 175.0, 90.0, 0.05
+    jl = JM * ratio / 100
+    k = (2 * math.pi * f_hz) ** 2 * JM * jl / (JM + jl)
+    small = ServoAxis(plant(resonance_hz=f_hz, inertia_ratio_pct=ratio, damping_ratio=0.0,
+                            softening_torque_nm=soft))
+    small.reset_state(twist_mm=0.5 * soft / k * MM_PER_RAD)         # half the softening torque
+    assert _free_frequency_hz(small, 0.3) == pytest.approx(f_hz, rel=0.005)
+    big = ServoAxis(plant(resonance_hz=f_hz, inertia_ratio_pct=ratio, damping_ratio=0.0,
+                          softening_torque_nm=soft))
+    big.reset_state(twist_mm=100 * soft / k * MM_PER_RAD)
+    # bilinear spring at 100x the break point: K_eff ~ K/2 (1 + 4/(pi 100)) -> f_r 0.7116
+    assert _free_frequency_hz(big, 0.3) == pytest.approx(0.7116 * f_hz, rel=0.02)
+    # each regime is stepped exactly: without damping the large swing keeps its amplitude
+    peaks = []
+    for _ in range(3):
+        tw = []
+        for _ in range(200):
+            big.step()
+            tw.append(abs(big.twist_rad))
+        peaks.append(max(tw))
+    assert peaks[-1] == pytest.approx(peaks[0], rel=0.02)
+    assert peaks[0] > 50 * soft / k
