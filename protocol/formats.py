@@ -167,6 +167,65 @@ SDO_BLOCK_UPLOAD_END = cs.Struct(
 )
 
 
+# --- SDO block download (client ccs 6, server scs 5) ----------------------------
+# initiate request byte 0: ccs(3) | reserved(2) | cc client CRC | s size indicated | cs=0
+SDO_BLOCK_DOWNLOAD_INITIATE = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(6, cs.BitsInteger(3)),
+        cs.Padding(2),
+        "cc" / cs.Flag,
+        "s" / cs.Flag,
+        "subcommand" / cs.Const(0, cs.BitsInteger(1)),
+    ),
+    "index" / cs.Int16ul,
+    "subindex" / cs.Int8ul,
+    "size" / cs.Int32ul,
+)
+# end request byte 0: ccs(3) | n(3) bytes of the last segment without data | reserved | cs=1
+SDO_BLOCK_DOWNLOAD_END = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(6, cs.BitsInteger(3)),
+        "n" / cs.BitsInteger(3),
+        cs.Padding(1),
+        "subcommand" / cs.Const(1, cs.BitsInteger(1)),
+    ),
+    "crc" / cs.Int16ul,
+    cs.Padding(5),
+)
+# server responses byte 0: scs(3) | reserved(2) | sc server CRC | ss(2): 0 initiate,
+# 1 end, 2 block acknowledge (ackseq, blksize); the initiate response carries the multiplexer
+SDO_BLOCK_DOWNLOAD_RESPONSE = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(5, cs.BitsInteger(3)),
+        cs.Padding(2),
+        "sc" / cs.Flag,
+        "subcommand" / cs.BitsInteger(2),
+    ),
+    "index" / cs.Int16ul,     # initiate response; ackseq, blksize in bytes 1-2 otherwise
+    "subindex" / cs.Int8ul,
+    "blksize" / cs.Int8ul,    # initiate response: segments per block
+    cs.Padding(3),
+)
+SDO_BLOCK_DOWNLOAD_ACK = cs.Struct(
+    "command" / cs.BitStruct(
+        "cs" / cs.Const(5, cs.BitsInteger(3)),
+        cs.Padding(3),
+        "subcommand" / cs.BitsInteger(2),
+    ),
+    "ackseq" / cs.Int8ul,
+    "blksize" / cs.Int8ul,
+    cs.Padding(5),
+)
+
+
+class BlockDownloadCommand(IntEnum):
+    """Server sub-commands of block download responses (bits 1-0 of byte 0)."""
+
+    INITIATE = 0
+    END = 1
+    ACKNOWLEDGE = 2
+
+
 class BlockUploadCommand(IntEnum):
     """Client sub-commands of block upload (bits 1-0 of byte 0)."""
 

@@ -1,8 +1,7 @@
 """SDO server (device side) and SDO client (master side), CiA 301 section 7.2.4.
 
-Expedited and segmented upload and download, and block upload (with CRC).
-Block download is not implemented: its requests are answered with abort 0x05040001.
-A block upload sends a whole block of frames for one request, so only
+Expedited and segmented upload and download, block upload and block download
+(with CRC). A block upload sends a whole block of frames for one request, so only
 :meth:`SdoServer.handle_all` serves it; :meth:`SdoServer.handle` (one frame in,
 at most one out) answers block upload requests with 0x05040001.
 
@@ -110,6 +109,8 @@ class _Transfer(IntEnum):
     BLOCK_UPLOAD_INIT = 30     # initiate answered, waiting for "start"
     BLOCK_UPLOAD = 31          # a block sent, waiting for its acknowledge
     BLOCK_UPLOAD_END = 32      # end sent, waiting for the client's end response
+    BLOCK_DOWNLOAD = 40        # receiving the segments of a block
+    BLOCK_DOWNLOAD_END = 41    # last segment acknowledged, waiting for the client's end request
 
 
 @dataclass(slots=True)
@@ -127,13 +128,18 @@ class _State:
     block_start: int = 0       # offset of the first byte of the block in flight
     block_sent: int = 0        # segments in that block
     block_last: bool = False   # the block carries the last segment
+    seq: int = 0               # block download: last segment received in sequence
 
 
 class SdoServer:
     """The device side of one SDO channel: one request payload in, one response out."""
 
-    def __init__(self, od: ObjectDictionary, node_id: int) -> None:
+    def __init__(self, od: ObjectDictionary, node_id: int, *, block_size: int = 127) -> None:
+        """``block_size``: segments per block this server asks for in a block download."""
+        if not 1 <= block_size <= 127:
+            raise ValueError(f"block size must be 1..127 segments, got {block_size}")
         self.od = od
+        self.block_size = block_size
         self.node_id = check_node_id(node_id)
         self.rx_cobid = sdo_rx_cobid(node_id)
         self.tx_cobid = sdo_tx_cobid(node_id)
@@ -143,8 +149,14 @@ class SdoServer:
 
     @property
     def busy(self) -> bool:
-        """True while a segmented transfer is open."""
+        """True while a segmented or block transfer is open."""
         return self._s.kind is not _Transfer.IDLE
+
+    @property
+    def receiving_block(self) -> bool:
+        """True while block download segments are expected: CiA 301 answers only the
+        last segment of each block, so most of these frames get no response."""
+        return self._s.kind is _Transfer.BLOCK_DOWNLOAD
 
     def handle(self, data: bytes) -> bytes | None:
         """Answer one request (the payload of COB-ID 0x600+id) with at most one frame.
@@ -185,6 +197,10 @@ class SdoServer:
         return build_abort(index, sub, code)
 
     def _handle(self, data: bytes) -> bytes | None:
+        # during a block download every frame is a segment (c | seqno), except 0x80:
+        # sequence number 0 does not exist, so that byte is the client's abort
+        if self._s.kind is _Transfer.BLOCK_DOWNLOAD and data and data[0] != 0x80:
+            return self._block_download_segment(data)
         if not data:
             return self._abort(SdoAbortCode.INVALID_COMMAND, 0, 0)
         ccs = data[0] >> 5
@@ -205,7 +221,9 @@ class SdoServer:
             return self._upload_segment(f.parse(f.SDO_TOGGLE, data))
         if ccs == f.ClientCommand.BLOCK_UPLOAD:
             return self._block_upload(data)
-        # block download (6) and the undefined 7
+        if ccs == f.ClientCommand.BLOCK_DOWNLOAD:
+            return self._block_download(data)
+        # the undefined 7
         index = int.from_bytes(data[1:3], "little")
         return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
 
@@ -282,6 +300,62 @@ class SdoServer:
             s.toggle ^= 1
         return frame
 
+
+    # --- block download --------------------------------------------------------
+    def _block_download(self, data: bytes) -> bytes | None:
+        if data[0] & 0x01 == 0:   # initiate
+            req = f.parse(f.SDO_BLOCK_DOWNLOAD_INITIATE, data)
+            index, sub = req.index, req.subindex
+            self._s = _State(index=index, sub=sub)
+            entry = self.od.check_writable(index, sub)
+            size = req.size if req.command.s else None
+            fixed = type_size(entry.data_type)
+            if size is not None and fixed is not None and size != fixed:
+                code = SdoAbortCode.LENGTH_TOO_HIGH if size > fixed else SdoAbortCode.LENGTH_TOO_LOW
+                raise SdoAbortError(code, index, sub)
+            if size is not None and size > MAX_SEGMENTED_BYTES:
+                raise SdoAbortError(SdoAbortCode.OUT_OF_MEMORY, index, sub)
+            self._s = _State(_Transfer.BLOCK_DOWNLOAD, index, sub, size=size, buffer=bytearray(),
+                             blksize=self.block_size, crc=req.command.cc)
+            return f.build(f.SDO_BLOCK_DOWNLOAD_RESPONSE, dict(
+                command=dict(sc=True, subcommand=f.BlockDownloadCommand.INITIATE),
+                index=index, subindex=sub, blksize=self.block_size))
+        s = self._s
+        if s.kind is not _Transfer.BLOCK_DOWNLOAD_END:
+            return self._abort(SdoAbortCode.INVALID_COMMAND)
+        end = f.parse(f.SDO_BLOCK_DOWNLOAD_END, data)
+        if end.command.n > len(s.buffer):
+            return self._abort(SdoAbortCode.LENGTH_MISMATCH)
+        value = bytes(s.buffer[: len(s.buffer) - end.command.n])
+        if s.size is not None and len(value) != s.size:
+            return self._abort(SdoAbortCode.LENGTH_MISMATCH)
+        if s.crc and crc16_ccitt(value) != end.crc:
+            return self._abort(SdoAbortCode.CRC_ERROR)
+        self.od.write_raw(s.index, s.sub, value)
+        self._s = _State()
+        return f.build(f.SDO_BLOCK_DOWNLOAD_ACK, dict(
+            command=dict(subcommand=f.BlockDownloadCommand.END), ackseq=0, blksize=0))
+
+    def _block_download_segment(self, data: bytes) -> bytes | None:
+        s = self._s
+        if len(data) != 8:
+            return self._abort(SdoAbortCode.INVALID_COMMAND)
+        seg = f.parse(f.SDO_BLOCK_SEGMENT, data)
+        if seg.header.seqno == s.seq + 1:   # out-of-sequence segments are dropped
+            s.seq += 1
+            s.buffer += seg.data
+            s.block_last = seg.header.c
+            if len(s.buffer) > MAX_SEGMENTED_BYTES + 7:
+                return self._abort(SdoAbortCode.OUT_OF_MEMORY)
+        if not (seg.header.c or seg.header.seqno >= s.blksize):
+            return None   # the block goes on: no answer
+        ack = f.build(f.SDO_BLOCK_DOWNLOAD_ACK, dict(
+            command=dict(subcommand=f.BlockDownloadCommand.ACKNOWLEDGE), ackseq=s.seq,
+            blksize=s.blksize))
+        if s.block_last and s.seq > 0 and seg.header.seqno == s.seq:
+            s.kind = _Transfer.BLOCK_DOWNLOAD_END
+        s.seq = 0
+        return ack
 
     # --- block upload ----------------------------------------------------------
     def _block_upload(self, data: bytes):
@@ -528,6 +602,48 @@ class SdoClient:
                 self._fail(index, sub, SdoAbortCode.CRC_ERROR)
             self.port.send(self.rx_cobid, build_block_upload_command(f.BlockUploadCommand.END))
             return bytes(out)
+
+    def download_block(self, index: int, sub: int, data: bytes, *, crc: bool = True) -> None:
+        """Write an object with SDO block download (size indicated, CRC when both support it).
+
+        Segments the server did not acknowledge are sent again in the next block.
+        """
+        data = bytes(data)
+        with self._lock:
+            request = f.build(f.SDO_BLOCK_DOWNLOAD_INITIATE, dict(
+                command=dict(cc=crc, s=True), index=index, subindex=sub, size=len(data)))
+            response = self._request(request, index, sub, retry=True)
+            if response[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or response[0] & 0x03 != 0:
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+            init = f.parse(f.SDO_BLOCK_DOWNLOAD_RESPONSE, response)
+            if (init.index, init.subindex) != (index, sub):
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+            blksize = init.blksize
+            use_crc = crc and init.command.sc
+            segments = [data[i : i + 7] for i in range(0, len(data), 7)] or [b""]
+            pos = 0
+            while pos < len(segments):
+                if not 1 <= blksize <= 127:
+                    self._fail(index, sub, SdoAbortCode.INVALID_BLOCK_SIZE)
+                block = segments[pos : pos + blksize]
+                for seqno, chunk in enumerate(block, start=1):
+                    last = pos + seqno == len(segments)
+                    self.port.send(self.rx_cobid, f.build(f.SDO_BLOCK_SEGMENT, dict(
+                        header=dict(c=last, seqno=seqno), data=chunk.ljust(7, b"\x00"))))
+                ack = self._next_block_frame(index, sub)
+                if ack[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or ack[0] & 0x03 != 2:
+                    self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
+                msg = f.parse(f.SDO_BLOCK_DOWNLOAD_ACK, ack)
+                if msg.ackseq > len(block):
+                    self._fail(index, sub, SdoAbortCode.INVALID_SEQUENCE)
+                pos += msg.ackseq
+                blksize = msg.blksize
+            n = (7 - len(data) % 7) % 7 if data else 7
+            end = f.build(f.SDO_BLOCK_DOWNLOAD_END, dict(
+                command=dict(n=n), crc=crc16_ccitt(data) if use_crc else 0))
+            response = self._request(end, index, sub, retry=False)
+            if response[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or response[0] & 0x03 != 1:
+                self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
 
     def _next_block_frame(self, index: int, sub: int) -> bytes:
         frame = self._wait()

@@ -43,6 +43,7 @@ class LoopPort:
         self.server = server
         self.multi = multi          # serve with handle_all (block upload)
         self.tamper = tamper        # tamper(request_number, frames) -> frames
+        self.lose: set[int] = set()  # request numbers that never reach the server
         self.sent: list[tuple[int, bytes]] = []
         self.received: list[tuple[int, bytes]] = []
         self.subs: dict = {}
@@ -60,6 +61,8 @@ class LoopPort:
             return
         n = self._n
         self._n += 1
+        if n in self.lose:
+            return
         if self.multi:
             frames = self.server.handle_all(data)
         else:

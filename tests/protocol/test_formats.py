@@ -41,6 +41,16 @@ VALUES = {
         data=st.binary(min_size=7, max_size=7))),
     "SDO_BLOCK_UPLOAD_END": st.fixed_dictionaries(dict(
         command=st.fixed_dictionaries(dict(n=st.integers(0, 7))), crc=u16)),
+    "SDO_BLOCK_DOWNLOAD_INITIATE": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(cc=st.booleans(), s=st.booleans())), index=u16,
+        subindex=u8, size=u32)),
+    "SDO_BLOCK_DOWNLOAD_END": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(n=st.integers(0, 7))), crc=u16)),
+    "SDO_BLOCK_DOWNLOAD_RESPONSE": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(sc=st.booleans(), subcommand=st.integers(0, 3))),
+        index=u16, subindex=u8, blksize=u8)),
+    "SDO_BLOCK_DOWNLOAD_ACK": st.fixed_dictionaries(dict(
+        command=st.fixed_dictionaries(dict(subcommand=st.integers(0, 3))), ackseq=u8, blksize=u8)),
     "NMT_COMMAND": st.fixed_dictionaries(dict(command=u8, node=u8)),
     "HEARTBEAT": st.fixed_dictionaries(dict(toggle=bit, state=st.integers(0, 127))),
     "SYNC_COUNTER": st.fixed_dictionaries(dict(counter=u8)),
@@ -50,6 +60,8 @@ VALUES = {
 SIZES = {"SDO_INITIATE": 8, "SDO_ADDRESSED": 8, "SDO_SEGMENT": 8, "SDO_TOGGLE": 8, "SDO_ABORT": 8,
          "SDO_BLOCK_UPLOAD_INITIATE": 8, "SDO_BLOCK_UPLOAD_COMMAND": 8,
          "SDO_BLOCK_UPLOAD_INITIATE_RESPONSE": 8, "SDO_BLOCK_SEGMENT": 8, "SDO_BLOCK_UPLOAD_END": 8,
+         "SDO_BLOCK_DOWNLOAD_INITIATE": 8, "SDO_BLOCK_DOWNLOAD_END": 8,
+         "SDO_BLOCK_DOWNLOAD_RESPONSE": 8, "SDO_BLOCK_DOWNLOAD_ACK": 8,
          "NMT_COMMAND": 2, "HEARTBEAT": 1, "SYNC_COUNTER": 1, "EMCY": 8, "PDO_MAPPING_ENTRY": 4}
 
 
@@ -76,7 +88,10 @@ def test_format_round_trip_parse_build_size(name, data):
     parsed = strip(f.parse(fmt, raw))
     consts = {"SDO_ABORT": {"cs": 4}, "SDO_BLOCK_UPLOAD_INITIATE": {"cs": 5, "subcommand": 0},
               "SDO_BLOCK_UPLOAD_COMMAND": {"cs": 5}, "SDO_BLOCK_UPLOAD_INITIATE_RESPONSE": {"cs": 6, "ss": 0},
-              "SDO_BLOCK_UPLOAD_END": {"cs": 6, "ss": 1}}
+              "SDO_BLOCK_UPLOAD_END": {"cs": 6, "ss": 1},
+              "SDO_BLOCK_DOWNLOAD_INITIATE": {"cs": 6, "subcommand": 0},
+              "SDO_BLOCK_DOWNLOAD_END": {"cs": 6, "subcommand": 1},
+              "SDO_BLOCK_DOWNLOAD_RESPONSE": {"cs": 5}, "SDO_BLOCK_DOWNLOAD_ACK": {"cs": 5}}
     if name in consts:   # cs.Const fields come back from parse
         value = dict(value, command=dict(value["command"], **consts[name]))
     assert parsed == value

@@ -104,6 +104,13 @@ def test_canopen_remote_node_block_upload_300_bytes_with_crc(canopen_master, our
         assert stream.read() == blob
 
 
+def test_canopen_remote_node_block_download_300_bytes_with_crc(canopen_master, our_device):
+    blob = bytes((i * 29 + 3) & 0xFF for i in range(300))
+    with canopen_master.sdo.open(0x2000, 0, "wb", block_transfer=True, size=len(blob)) as stream:
+        stream.write(blob)
+    assert our_device.get((0x2000, 0)) == blob
+
+
 @pytest.mark.parametrize("action,code", [
     (lambda n: setattr(n.sdo[0x1000], "raw", 1), 0x06010002),
     (lambda n: n.sdo.upload(0x3000, 0), 0x06020000),
@@ -174,6 +181,13 @@ def test_our_block_upload_follows_canopen_local_node_protocol_switch(our_client,
     blob = bytes(range(100, 250))
     local_node.sdo[0x2000].raw = blob
     assert our_client.upload_block(0x2000, 0) == blob
+
+
+def test_our_block_download_gets_canopen_local_node_refusal_05040001(our_client):
+    # canopen's device side does not implement block download and says so with an abort
+    with pytest.raises(SdoAbortError) as info:
+        our_client.download_block(0x2000, 0, bytes(50))
+    assert info.value.code == 0x05040001
 
 
 def test_our_client_gets_canopen_local_node_abort_as_sdo_abort_error(our_client):

@@ -14,7 +14,7 @@ from .helpers import sample_od
 
 NODE = 5
 # request ccs -> the response scs a valid (non-abort) answer must carry
-EXPECTED_SCS = {1: 3, 0: 1, 2: 2, 3: 0}
+EXPECTED_SCS = {1: 3, 0: 1, 2: 2, 3: 0, 6: 5}
 
 
 def device():
@@ -24,10 +24,14 @@ def device():
     return od, SdoServer(od, NODE)
 
 
-def check_response(request: bytes, response: bytes | None) -> str:
-    """'abort', 'ok' or 'silent' for a request/response pair; fails on anything invalid."""
+def check_response(request: bytes, response: bytes | None, in_block: bool = False) -> str:
+    """'abort', 'ok' or 'silent' for a request/response pair; fails on anything invalid.
+
+    ``in_block``: the server was receiving block download segments, which CiA 301 answers
+    only at the end of a block (with an acknowledge, scs 5).
+    """
     if response is None:
-        assert request and request[0] >> 5 == 4, f"no answer to {request.hex()}"
+        assert in_block or (request and request[0] >> 5 == 4), f"no answer to {request.hex()}"
         return "silent"
     assert len(response) == 8
     scs = response[0] >> 5
@@ -35,6 +39,9 @@ def check_response(request: bytes, response: bytes | None) -> str:
         code = int.from_bytes(response[4:8], "little")
         assert code in ABORT_CODES, f"{request.hex()} -> unknown abort {code:#x}"
         return "abort"
+    if in_block:
+        assert scs == 5 and response[0] & 0x03 == 2, (request.hex(), response.hex())
+        return "ok"
     assert len(request) == 8 and scs == EXPECTED_SCS[request[0] >> 5], (request.hex(), response.hex())
     if scs == 3:   # initiate download response echoes the multiplexer, rest zero
         assert response[1:4] == request[1:4] and response[4:] == bytes(4)
@@ -70,7 +77,8 @@ def test_10000_random_frames_server_stays_up_and_answers_every_sdo_request():
         if can_id != server.rx_cobid:
             continue          # the device's dispatcher hands the server only its own COB-ID
         sdo_frames += 1
-        counts[check_response(data, server.handle(data))] += 1
+        in_block = server.receiving_block
+        counts[check_response(data, server.handle(data), in_block)] += 1
     assert sdo_frames > 4000
     assert counts["ok"] > 100 and counts["abort"] > 1000 and counts["silent"] > 100
     # still serving correctly afterwards (abort first to close any open transfer)
@@ -92,9 +100,10 @@ def test_10000_random_frames_into_handle_all_block_upload_included():
             continue
         if data and rng.random() < 0.3:      # steer towards block upload (ccs 5)
             data = bytes([0xA0 | (data[0] & 0x1F)]) + data[1:]
+        in_block = server.receiving_block
         frames = server.handle_all(data)
-        silent_ok = data and (data[0] >> 5 == 4 or (data[0] >> 5 == 5 and len(data) == 8
-                                                     and data[0] & 0x03 == 1))
+        silent_ok = in_block or (data and (data[0] >> 5 == 4 or (
+            data[0] >> 5 == 5 and len(data) == 8 and data[0] & 0x03 == 1)))
         assert frames or silent_ok, data.hex()
         for frame in frames:
             assert len(frame) == 8
@@ -109,5 +118,6 @@ def test_10000_random_frames_into_handle_all_block_upload_included():
 def test_any_sequence_of_frames_gets_valid_answers_and_never_raises(frames):
     od, server = device()
     for data in frames:
-        check_response(data, server.handle(data))
+        in_block = server.receiving_block
+        check_response(data, server.handle(data), in_block)
     assert server.last_exception is None

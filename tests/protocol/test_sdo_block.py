@@ -1,6 +1,6 @@
 """SDO block upload (CiA 301 7.2.4.3.12-14): server traces, client traces, CRC, aborts.
 
-Command bytes by hand: initiate request 0xA0 | cc<<2; start 0xA3; acknowledge 0xA2 ackseq
+Block download (7.2.4.3.9-11) too. Command bytes by hand: initiate request 0xA0 | cc<<2; start 0xA3; acknowledge 0xA2 ackseq
 blksize; client end 0xA1; server initiate response 0xC0 | sc<<2 | s<<1; segment c<<7 | seqno;
 server end 0xC1 | n<<2 + CRC LE. The CRC is checked against binascii.crc_hqx (CRC-CCITT,
 initial 0), an independent implementation.
@@ -93,7 +93,6 @@ BLOCK_ABORTS = [
      "a2 02 00 00 00 00 00 00", "80 08 10 00 02 00 04 05"),
     ("unknown object", [], "a4 00 30 00 7f 00 00 00", "80 00 30 00 00 00 02 06"),
     ("write-only object", [], "a4 01 20 00 7f 00 00 00", "80 01 20 00 01 00 01 06"),
-    ("block download", [], "c6 00 20 00 0a 00 00 00", "80 00 20 00 01 00 04 05"),
 ]
 
 
@@ -168,3 +167,107 @@ def test_client_block_upload_server_abort_raises(od):
     with pytest.raises(SdoAbortError) as info:
         SdoClient(port, 5).upload_block(0x3000, 0)
     assert info.value.code == 0x06020000
+
+
+# --- block download ------------------------------------------------------------------------
+# client: initiate 0xC0 | cc<<2 | s<<1, segments c<<7 | seqno, end 0xC1 | n<<2 + CRC LE;
+# server: initiate response 0xA0 | sc<<2 + blksize, acknowledge 0xA2 ackseq blksize, end 0xA1
+
+
+@pytest.fixture
+def srv4(od):
+    return SdoServer(od, 5, block_size=4)
+
+
+def test_block_download_10_bytes_one_block_with_crc(srv4, od):
+    data = b"0123456789"
+    run_trace(srv4, [
+        ("c6 00 20 00 0a 00 00 00", ["a4 00 20 00 04 00 00 00"]),
+        ("01 30 31 32 33 34 35 36", []),                       # no answer inside a block
+        ("82 37 38 39 00 00 00 00", ["a2 02 04 00 00 00 00 00"]),
+        (f"d1 {crc_le(data)} 00 00 00 00 00", ["a1 00 00 00 00 00 00 00"]),   # n = 4
+    ])
+    assert od.get((0x2000, 0)) == data and not srv4.busy
+
+
+def test_block_download_lost_segment_is_acknowledged_short_and_resent(srv4, od):
+    data = bytes(range(1, 36))       # 35 bytes: 5 full segments
+    seg = [data[i:i + 7].hex(" ") for i in range(0, 35, 7)]
+    run_trace(srv4, [
+        ("c6 00 20 00 23 00 00 00", ["a4 00 20 00 04 00 00 00"]),
+        ("01 " + seg[0], []),
+        ("03 " + seg[2], []),                                  # segment 2 lost
+        ("04 " + seg[3], ["a2 01 04 00 00 00 00 00"]),         # only 1 in sequence
+        ("01 " + seg[1], []),
+        ("02 " + seg[2], []),
+        ("03 " + seg[3], []),
+        ("84 " + seg[4], ["a2 04 04 00 00 00 00 00"]),
+        (f"c1 {crc_le(data)} 00 00 00 00 00", ["a1 00 00 00 00 00 00 00"]),
+    ])
+    assert od.get((0x2000, 0)) == data
+
+
+BLOCK_DOWNLOAD_ABORTS = [
+    ("read-only object", [], "c6 00 10 00 04 00 00 00", "80 00 10 00 02 00 01 06"),
+    ("size too high for U16", [], "c6 17 10 00 04 00 00 00", "80 17 10 00 12 00 07 06"),
+    ("too big for memory", [], "c6 00 20 00 01 00 01 00", "80 00 20 00 05 00 04 05"),
+    ("end without transfer", [], "c1 00 00 00 00 00 00 00", "80 00 00 00 01 00 04 05"),
+    ("bad crc", ["c6 00 20 00 03 00 00 00", "81 61 62 63 00 00 00 00"],
+     "d1 00 00 00 00 00 00 00", "80 00 20 00 04 00 04 05"),
+    ("size mismatch", ["c6 00 20 00 03 00 00 00", "81 61 62 63 00 00 00 00"],
+     "d5 00 00 00 00 00 00 00", "80 00 20 00 10 00 07 06"),             # n = 5: 2 bytes
+    ("short segment", ["c6 00 20 00 03 00 00 00"], "81 61", "80 00 20 00 01 00 04 05"),
+    ("value out of range", ["c6 04 20 00 02 00 00 00", "81 e9 03 00 00 00 00 00"],
+     "d5 00 00 00 00 00 00 00", "80 04 20 00 31 00 09 06"),             # 1001 > 1000, no CRC
+]
+
+
+@pytest.mark.parametrize("what,before,request_,abort", BLOCK_DOWNLOAD_ABORTS,
+                         ids=[b[0] for b in BLOCK_DOWNLOAD_ABORTS])
+def test_block_download_bad_request_aborts(srv4, what, before, request_, abort):
+    if what == "value out of range":
+        before = ["c2 04 20 00 02 00 00 00", "81 e9 03 00 00 00 00 00"]   # cc = 0: no CRC
+    for frame in before:
+        srv4.handle_all(h(frame))
+    assert [r.hex(" ") for r in srv4.handle_all(h(request_))] == [abort]
+    assert not srv4.busy
+
+
+def test_block_download_client_abort_ends_transfer_silently(srv4):
+    srv4.handle_all(h("c6 00 20 00 0a 00 00 00"))
+    assert srv4.receiving_block
+    assert srv4.handle_all(h("80 00 20 00 00 00 04 05")) == []
+    assert not srv4.busy
+
+
+def test_client_block_download_trace_and_value(od):
+    blob = bytes((i * 7) & 0xFF for i in range(100))     # 15 segments: blocks 4, 4, 4, 3
+    port = LoopPort(SdoServer(od, 5, block_size=4), multi=True)
+    SdoClient(port, 5).download_block(0x2000, 0, blob)
+    assert od.get((0x2000, 0)) == blob
+    sent = [d for _, d in port.sent]
+    assert sent[0] == h("c6 00 20 00 64 00 00 00")
+    assert [d[0] for d in sent[1:16]] == [1, 2, 3, 4] * 3 + [1, 2, 0x83]
+    assert sent[16] == bytes.fromhex("d5" + crc_le(blob).replace(" ", "")) + bytes(5)   # n = 5
+    assert [d.hex(" ") for _, d in port.received][-1] == "a1 00 00 00 00 00 00 00"
+
+
+def test_client_block_download_resends_unacknowledged_segments(od):
+    blob = bytes(range(28))
+
+    port = LoopPort(SdoServer(od, 5, block_size=4), multi=True)
+    port.lose = {3}                          # request 3 = segment 3 of the first block
+    SdoClient(port, 5).download_block(0x2000, 0, blob)
+    assert od.get((0x2000, 0)) == blob
+    seqnos = [d[0] for _, d in port.sent[1:]]
+    # first block 1-4 (3 lost, 4 out of sequence: ack 2), second block resends 3 and 4
+    assert seqnos[:6] == [1, 2, 3, 0x84, 1, 0x82]
+
+
+def test_client_block_download_empty_value(od):
+    od.set((0x2000, 0), b"old")
+    port = LoopPort(SdoServer(od, 5), multi=True)
+    SdoClient(port, 5).download_block(0x2000, 0, b"")
+    assert od.get((0x2000, 0)) == b""
+    assert port.sent[1][1] == h("81 00 00 00 00 00 00 00")
+    assert port.sent[2][1] == h("dd 00 00 00 00 00 00 00")   # n = 7, CRC of nothing = 0
