@@ -347,6 +347,11 @@ class DriveEmulator:
         return self._nmt.state
 
     @property
+    def test_run(self) -> TestRunConfig | None:
+        """The test-run program last started (mode -1), or None."""
+        return self._running_cfg
+
+    @property
     def sim_time_s(self) -> float:
         return self.axis.t_s
 
@@ -589,6 +594,7 @@ class DriveEmulator:
         self._fault_wall_t0 = 0.0
         self._fault_wall_limit = False
         self._qs_sim_t0 = 0.0
+        self._running_cfg: TestRunConfig | None = None
         self._log_read_seq = 0
         self._last_state_key: tuple[int, int] | None = None
         self.axis.set_enabled(False)
@@ -674,7 +680,8 @@ class DriveEmulator:
             axis.set_torque_target(od.get(0x6071) / 10.0)
         elif mode == TEST_RUN_MODE:
             try:
-                axis.start_program(self._test_run_config())
+                self._running_cfg = self._test_run_config()
+                axis.start_program(self._running_cfg)
             except ProgramError:
                 axis.set_mode(AxisMode.POSITION)     # hold; the master sees no motion
         else:   # CSP (follows 0x607A from its next write) and "no mode": hold position
@@ -980,6 +987,9 @@ class DriveEmulator:
                                     f"mode {value} is not supported (0x6502)")
             if value != self._mode:
                 self._apply_mode(value)
+            elif value == TEST_RUN_MODE and self._state is State.OPERATION_ENABLED and (
+                    not axis.program_running or self._test_run_config() != self._running_cfg):
+                self._apply_mode(value)      # -1 again: (re)start the program of 0x2E00
         od.on_write(0x6060, mode)
 
         def target_position(value: int) -> None:

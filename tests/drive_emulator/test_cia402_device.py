@@ -268,3 +268,20 @@ def test_unsupported_mode_is_refused_and_display_follows_supported_ones(offline)
         with pytest.raises(SdoAbortError) as info:
             od.write_raw(0x6060, 0, mode.to_bytes(1, "little"))
         assert info.value.code == 0x06090030
+
+
+def test_test_run_mode_starts_the_program_of_0x2E00_and_restarts_on_a_new_one(rig):
+    emulator, sdo, syncs = rig()
+    sdo.write(0x2E00, 1, 1, DataType.UNSIGNED8)
+    sdo.write(0x2E00, 3, 300, U32)                  # speed 1: 300 mm/s
+    sdo.write(0x6060, 0, -1, I8)
+    for word in (0x06, 0x07, 0x0F):
+        sdo.write(0x6040, 0, word, U16)
+    assert emulator.test_run.program == 1 and emulator.test_run.speed1_mm_s == 300.0
+    syncs(200)                                      # 2 s: on the plateau
+    assert abs(sdo.read(0x606B, 0, I32) - 300_000) < 1_000
+    assert not sdo.read(0x6041, 0, U16) & (1 << 10)  # running: target not reached
+    sdo.write(0x2E00, 1, 3, DataType.UNSIGNED8)
+    sdo.write(0x6060, 0, -1, I8)                    # same mode again, new program
+    assert emulator.test_run.program == 3
+    assert emulator.axis.program_running
