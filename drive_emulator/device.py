@@ -352,6 +352,12 @@ class DriveEmulator:
         return self._running_cfg
 
     @property
+    def last_sdo_exception(self) -> BaseException | None:
+        """An unexpected exception of an SDO request's handling (answered with abort
+        0x08000000), for diagnostics; None while there was none."""
+        return self._sdo.last_exception
+
+    @property
     def sim_time_s(self) -> float:
         return self.axis.t_s
 

@@ -268,6 +268,7 @@ def test_any_frames_never_stop_the_device(robust_rig, frames):
     assert r.sdo.read(0x1000, 0, U32) == 0x00020192
     assert r.emulator.running
     assert r.emulator.counters.handler_errors == 0
+    assert r.emulator.last_sdo_exception is None          # no hook failed unexpectedly
 
 
 # ------------------------------------------------------------------ EDS
