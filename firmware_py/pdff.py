@@ -1,18 +1,23 @@
 """PD + acceleration feed-forward position controller (seed 000, Fig. 3), as a function block.
 
 The block runs once per SYNC period (``PdffConfig.period_s``) in front of a drive in cyclic
-synchronous velocity mode: it reads the commanded position and acceleration (from the
-trajectory generator) and the actual position (TPDO), and writes the velocity command (RPDO)::
+synchronous velocity mode: it reads the commanded position, velocity and acceleration (the
+trajectory generator's set-points) and the actual position (TPDO), and writes the velocity
+command (RPDO)::
 
-    e_k   = cmd_pos_k - act_pos_k                                   following error [rad]
-    u_k   = Kp e_k + Kd (e_k - e_{k-1}) / T + Kaff cmd_acc_k        velocity command [rad/s]
-    out   = limit(-vel_limit, u_k, vel_limit)
+    e_k     = cmd_pos_k - act_pos_k                                 following error [rad]
+    edot_k  = cmd_vel_k - (act_pos_k - act_pos_{k-1}) / T           error rate [rad/s]
+    u_k     = Kp e_k + Kd edot_k + Kaff cmd_acc_k                   velocity command [rad/s]
+    out     = limit(-vel_limit, u_k, vel_limit)
 
-Units: Kp [1/s], Kd [-] (rad/s of command per rad/s of error rate; Kd = 1 passes the
-commanded velocity straight through, which is why a PD on the error needs no separate velocity
-feed-forward in front of a velocity-mode drive), Kaff [s] (rad/s per rad/s^2). On the first
-cycle after the rising edge of ``execute`` e_{k-1} is taken equal to e_k, so starting the block
-never produces a derivative kick. ``pdff_reference`` is the same law over numpy arrays.
+The error rate takes the set-point velocity from the generator and differentiates only the
+measured position. Along a smooth trajectory this is the derivative of the error; when the
+position set-point jumps (a step), it does not fire a one-cycle kick of Kd * jump / T (with the
+drive in velocity mode such a kick alone moves the axis by about Kd times the step).
+
+Units: Kp [1/s], Kd [-] (rad/s of command per rad/s of error rate), Kaff [s] (rad/s per
+rad/s^2). On the first cycle after the rising edge of ``execute`` act_pos_{k-1} is taken equal
+to act_pos_k (measured velocity 0). ``pdff_reference`` is the same law over numpy arrays.
 
 States (``PdffState``)::
 
@@ -78,10 +83,12 @@ class PdffConfig:
 
 @dataclass(slots=True)
 class PdffIn:
-    """VAR_INPUT: positions [rad], acceleration [rad/s^2], gains Kp [1/s], Kd [-], Kaff [s]."""
+    """VAR_INPUT: positions [rad], velocity [rad/s], acceleration [rad/s^2], gains Kp [1/s],
+    Kd [-], Kaff [s]."""
 
     execute: bool = False
     cmd_pos: float = 0.0
+    cmd_vel: float = 0.0
     cmd_acc: float = 0.0
     act_pos: float = 0.0
     kp: float = 0.0
@@ -116,7 +123,7 @@ class PdffController:
         self.out = PdffOut()
         self._state = PdffState.IDLE
         self._prev_execute = False
-        self._prev_error = 0.0
+        self._prev_act = 0.0
         self._first = True
         self._inv_t = 1.0 / config.period_s
 
@@ -171,7 +178,7 @@ class PdffController:
         i = self.inp
         o = self.out
         if not (math.isfinite(i.cmd_pos) and math.isfinite(i.act_pos) and math.isfinite(i.cmd_acc)
-                and math.isfinite(i.kp) and math.isfinite(i.kd) and math.isfinite(i.kaff)):
+                and math.isfinite(i.cmd_vel) and math.isfinite(i.kp) and math.isfinite(i.kd) and math.isfinite(i.kaff)):
             self._fail(PdffError.NONFINITE_INPUT)
             return
         if i.kp < 0.0 or i.kd < 0.0 or i.kaff < 0.0:
@@ -183,25 +190,27 @@ class PdffController:
             self._fail(PdffError.FOLLOWING_ERROR)
             return
         if self._first:
-            self._prev_error = e
+            self._prev_act = i.act_pos
             self._first = False
-        u = i.kp * e + i.kd * (e - self._prev_error) * self._inv_t + i.kaff * i.cmd_acc
-        self._prev_error = e
+        edot = i.cmd_vel - (i.act_pos - self._prev_act) * self._inv_t
+        u = i.kp * e + i.kd * edot + i.kaff * i.cmd_acc
+        self._prev_act = i.act_pos
         lim = self.config.vel_limit_radps
         v = _limit(-lim, u, lim)
         o.saturated = v != u
         o.vel_cmd = v
 
 
-def pdff_reference(cmd_pos: np.ndarray, cmd_acc: np.ndarray, act_pos: np.ndarray,
-                   kp: float, kd: float, kaff: float, period_s: float,
+def pdff_reference(cmd_pos: np.ndarray, cmd_vel: np.ndarray, cmd_acc: np.ndarray,
+                   act_pos: np.ndarray, kp: float, kd: float, kaff: float, period_s: float,
                    vel_limit_radps: float) -> tuple[np.ndarray, np.ndarray]:
     """The control law over whole arrays (allocating; the readable specification).
 
     Returns (vel_cmd [rad/s], saturated [bool]) for samples taken from the first cycle of a run.
     """
-    e = np.asarray(cmd_pos, dtype=float) - np.asarray(act_pos, dtype=float)
-    de = np.diff(e, prepend=e[:1])
-    u = kp * e + kd * de / period_s + kaff * np.asarray(cmd_acc, dtype=float)
+    act = np.asarray(act_pos, dtype=float)
+    e = np.asarray(cmd_pos, dtype=float) - act
+    edot = np.asarray(cmd_vel, dtype=float) - np.diff(act, prepend=act[:1]) / period_s
+    u = kp * e + kd * edot + kaff * np.asarray(cmd_acc, dtype=float)
     v = np.clip(u, -vel_limit_radps, vel_limit_radps)
     return v, v != u

@@ -35,13 +35,21 @@ def run_cycles(fb: PdffController, n: int, **inputs) -> list[float]:
 
 def test_law_by_hand_two_cycles_matches_worked_values():
     fb = PdffController(PdffConfig(period_s=0.001))
-    run_cycles(fb, 1, execute=True, kp=10.0, kd=0.5, kaff=0.002, cmd_pos=1.0, act_pos=0.9, cmd_acc=100.0)
-    # first cycle: no derivative kick: 10 * 0.1 + 0.002 * 100 = 1.2
-    assert fb.out.vel_cmd == pytest.approx(1.2)
-    run_cycles(fb, 1, cmd_pos=1.1, act_pos=0.95, cmd_acc=0.0)
-    # e = 0.15, de = 0.05 -> 10 * 0.15 + 0.5 * 0.05 / 0.001 = 1.5 + 25 = 26.5
-    assert fb.out.vel_cmd == pytest.approx(26.5)
-    assert fb.out.following_error == pytest.approx(0.15)
+    run_cycles(fb, 1, execute=True, kp=10.0, kd=0.5, kaff=0.002, cmd_pos=1.0, cmd_vel=4.0,
+               act_pos=0.9, cmd_acc=100.0)
+    # first cycle, measured velocity taken as 0: 10 * 0.1 + 0.5 * 4 + 0.002 * 100 = 3.2
+    assert fb.out.vel_cmd == pytest.approx(3.2)
+    run_cycles(fb, 1, cmd_pos=1.1, cmd_vel=2.0, act_pos=0.902, cmd_acc=0.0)
+    # e = 0.198, measured velocity 0.002 / 0.001 = 2 -> 1.98 + 0.5 * (2 - 2) = 1.98
+    assert fb.out.vel_cmd == pytest.approx(1.98)
+    assert fb.out.following_error == pytest.approx(0.198)
+
+
+def test_position_setpoint_jump_gives_no_derivative_kick():
+    fb = PdffController(PdffConfig(period_s=0.001))
+    run_cycles(fb, 3, execute=True, kp=10.0, kd=2.0, cmd_pos=0.0, act_pos=0.0)
+    run_cycles(fb, 1, cmd_pos=0.1)          # a step: Kp only, 10 * 0.1
+    assert fb.out.vel_cmd == pytest.approx(1.0)
 
 
 def test_output_limit_saturates_and_reports():
@@ -53,7 +61,8 @@ def test_output_limit_saturates_and_reports():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-1e4, 1e4)),
+@given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-1e4, 1e4),
+                          st.floats(-100, 100)),
                 min_size=1, max_size=60),
        st.floats(0, 500), st.floats(0, 5), st.floats(0, 0.05))
 def test_block_agrees_with_reference_on_random_sequences(samples, kp, kd, kaff):
@@ -62,23 +71,24 @@ def test_block_agrees_with_reference_on_random_sequences(samples, kp, kd, kaff):
     fb.inp.execute = True
     fb.inp.kp, fb.inp.kd, fb.inp.kaff = kp, kd, kaff
     got = []
-    for cmd, act, acc in samples:
-        fb.inp.cmd_pos, fb.inp.act_pos, fb.inp.cmd_acc = cmd, act, acc
+    for cmd, act, acc, vel in samples:
+        fb.inp.cmd_pos, fb.inp.act_pos, fb.inp.cmd_acc, fb.inp.cmd_vel = cmd, act, acc, vel
         fb.cycle()
         check_handshake(fb)
         got.append(fb.out.vel_cmd)
     arr = np.array(samples)
-    ref, _ = pdff_reference(arr[:, 0], arr[:, 2], arr[:, 1], kp, kd, kaff, 0.002, 200.0)
+    ref, _ = pdff_reference(arr[:, 0], arr[:, 3], arr[:, 2], arr[:, 1], kp, kd, kaff, 0.002, 200.0)
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-9)
 
 
 def test_execute_falls_returns_to_idle_and_rising_edge_restarts_without_kick():
     fb = PdffController(PdffConfig())
     run_cycles(fb, 3, execute=True, kp=1.0, kd=1.0, cmd_pos=0.0, act_pos=0.0)
-    run_cycles(fb, 2, execute=False)
+    run_cycles(fb, 2, execute=False, act_pos=0.3)  # the axis was moved while idle
     assert fb.state == PdffState.IDLE and not fb.out.busy
-    run_cycles(fb, 1, execute=True, cmd_pos=0.5, act_pos=0.0)
-    assert fb.out.vel_cmd == pytest.approx(0.5)     # Kp only: the restart has no D kick
+    run_cycles(fb, 1, execute=True, cmd_pos=0.5, act_pos=0.4)
+    # Kp * 0.1 only: the 0.4 rad moved since the last run is not taken as a velocity
+    assert fb.out.vel_cmd == pytest.approx(0.1)
 
 
 def test_nan_input_sets_error_until_execute_falls():

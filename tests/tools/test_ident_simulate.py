@@ -23,9 +23,12 @@ def test_move_345_ends_at_distance_with_peak_acceleration_10_sqrt3_over_3():
     tr = move_345("m", 2.0, 0.2, 0.0001, dwell_s=0.01, lead_s=0.0)
     assert tr.pos_rad[-1] == pytest.approx(2.0)
     assert np.max(tr.acc_radps2) == pytest.approx(10 * math.sqrt(3) / 3 * 2.0 / 0.04, rel=1e-3)
-    # the acceleration is the second derivative of the position
+    # velocity and acceleration are the derivatives of the position (central differences)
     acc_fd = np.diff(tr.pos_rad, 2) / 0.0001 ** 2
     assert np.max(np.abs(acc_fd - tr.acc_radps2[1:-1])) < 1e-3 * np.max(tr.acc_radps2)
+    vel_fd = (tr.pos_rad[2:] - tr.pos_rad[:-2]) / 0.0002
+    assert np.max(np.abs(vel_fd - tr.vel_radps[1:-1])) < 1e-3 * np.max(tr.vel_radps)
+    assert np.max(tr.vel_radps) == pytest.approx(1.875 * 2.0 / 0.2, rel=1e-3)
 
 
 def test_stroke_10000mm_through_20mm_lead_is_500_revolutions():
@@ -91,4 +94,4 @@ def test_plant_wrong_order_raises():
 
 def test_trajectory_length_mismatch_raises():
     with pytest.raises(IdentError, match="differ"):
-        Trajectory("x", 0.001, np.zeros(3), np.zeros(4))
+        Trajectory("x", 0.001, np.zeros(3), np.zeros(3), np.zeros(4))

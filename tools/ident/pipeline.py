@@ -113,6 +113,7 @@ def run_on_drive(drive: ZhaoDrive, gains: Gains, traj: Trajectory,
                 load_now = want
         act[k] = drive.position_rad
         block.inp.cmd_pos = float(traj.pos_rad[k])
+        block.inp.cmd_vel = float(traj.vel_radps[k])
         block.inp.cmd_acc = float(traj.acc_radps2[k])
         block.inp.act_pos = act[k]
         block.cycle()
@@ -164,7 +165,8 @@ def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepCo
     loads = [t.load_inertia_kgm2 for t in trajs if t.load_inertia_kgm2 is not None]
     mid_load = float(np.mean(np.concatenate(loads))) if loads else 0.0
     st = step_trajectory(step_rad, 0.3, tune_cfg.period_s)
-    st = Trajectory("step", st.period_s, st.pos_rad, st.acc_radps2, np.full(st.pos_rad.shape, mid_load))
+    st = Trajectory("step", st.period_s, st.pos_rad, st.vel_radps, st.acc_radps2,
+                    np.full(st.pos_rad.shape, mid_load))
     k0 = int(np.argmax(st.pos_rad > 0))
     comparison = []
     responses = {}
@@ -197,6 +199,8 @@ def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepCo
         "gains.kaff": tuned.gains.kaff_s,
         "gains.units": {"kp": "1/s", "kd": "-", "kaff": "s"},
         "tuning": {"cost_rad2": tuned.cost_rad2, "evaluations": tuned.evaluations,
+                   "kp_range_per_s": list(tuned.kp_range_per_s), "kd_range": list(tuned.kd_range),
+                   "kaff_range_s": list(tune_cfg.kaff_range_s),
                    "rounds": [{"pass": r.pass_index, "parameter": r.parameter,
                                "evaluations": r.search.evaluations,
                                "bracket": [r.search.lo, r.search.hi]} for r in tuned.rounds]},

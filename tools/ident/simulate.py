@@ -8,7 +8,8 @@ J' + I_L at all discrete points", eq. 19). The rotor inertia J' comes from the d
 
 The loop is sampled like a CANopen motion controller: the actual position is sampled at each
 SYNC, the controller computes the velocity command with the same law as
-``firmware_py.pdff.PdffController`` (backward-difference derivative of the error, output limit),
+``firmware_py.pdff.PdffController`` (error rate = set-point velocity minus the backward
+difference of the measured position, output limit),
 and the command is applied ``io_delay_cycles`` periods later (1: the RPDO takes effect at the
 next SYNC) and held until the next one. The plant is discretised exactly (zero-order hold,
 matrix exponential) once per distinct inertia ratio, so the simulation is exact for the model,
@@ -61,18 +62,21 @@ class Gains:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Commanded position [rad] and acceleration [rad/s^2] at each controller period."""
+    """Commanded position [rad], velocity [rad/s] and acceleration [rad/s^2] per controller period."""
 
     name: str
     period_s: float
     pos_rad: np.ndarray
+    vel_radps: np.ndarray
     acc_radps2: np.ndarray
     load_inertia_kgm2: np.ndarray | None = None   # per sample, or None for no load
     weight: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.pos_rad.shape != self.acc_radps2.shape or self.pos_rad.ndim != 1:
-            raise IdentError(f"trajectory {self.name}: position and acceleration differ in length")
+        if (self.pos_rad.shape != self.acc_radps2.shape or self.pos_rad.shape != self.vel_radps.shape
+                or self.pos_rad.ndim != 1):
+            raise IdentError(f"trajectory {self.name}: position, velocity and acceleration differ "
+                             "in length")
         if self.load_inertia_kgm2 is not None and self.load_inertia_kgm2.shape != self.pos_rad.shape:
             raise IdentError(f"trajectory {self.name}: inertia profile differs in length")
         if not (self.weight >= 0 and math.isfinite(self.weight)):
@@ -95,13 +99,14 @@ def move_345(name: str, distance_rad: float, duration_s: float, period_s: float 
     t = np.arange(n_lead + n_move + n_dwell + 1) * period_s - n_lead * period_s
     u = np.clip(t / duration_s, 0.0, 1.0)
     pos = distance_rad * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
+    vel = distance_rad / duration_s * (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4)
     acc = distance_rad / duration_s ** 2 * (60 * u - 180 * u ** 2 + 120 * u ** 3)
     acc[(t < 0) | (t > duration_s)] = 0.0
     inertia = None
     if load_inertia_kgm2 is not None:
         j0, j1 = load_inertia_kgm2
         inertia = j0 + (j1 - j0) * np.sin(np.pi * u)
-    return Trajectory(name, period_s, pos, acc, inertia, weight)
+    return Trajectory(name, period_s, pos, vel, acc, inertia, weight)
 
 
 def stroke(length_mm: float = 10_000.0, lead_mm_per_rev: float = 20.0, peak_mm_per_s: float = 600.0,
@@ -118,12 +123,13 @@ def stroke(length_mm: float = 10_000.0, lead_mm_per_rev: float = 20.0, peak_mm_p
 
 def step_trajectory(amplitude_rad: float = 0.1, duration_s: float = 0.3, period_s: float = 0.001,
                     delay_s: float = 0.005) -> Trajectory:
-    """A position step of ``amplitude_rad`` after ``delay_s`` (no feed-forward: acc = 0)."""
+    """A position step of ``amplitude_rad`` after ``delay_s`` (set-point velocity and
+    acceleration 0: a jump has none)."""
     n = int(round(duration_s / period_s)) + 1
     k0 = int(round(delay_s / period_s))
     pos = np.zeros(n)
     pos[k0:] = amplitude_rad
-    return Trajectory("step", period_s, pos, np.zeros(n))
+    return Trajectory("step", period_s, pos, np.zeros(n), np.zeros(n))
 
 
 # ---- discretisation ---------------------------------------------------------------------------
@@ -167,7 +173,8 @@ def closed_loop_poles(plant: PlantModel, gains: Gains, period_s: float, io_delay
     n = 5 + io_delay_cycles
     m = np.zeros((n, n))
     m[:4, :4] = ad
-    # with the reference at 0: e_k = -cp z_k, u_k = (kp + kd) e_k - kd e_{k-1}
+    # with the set-points at 0: u_k = -kp y_k - kd (y_k - y_{k-1}), y = cp z;
+    # the extra state holds -y_{k-1} (the same form as a derivative of e = -y)
     urow = np.zeros(n)
     urow[:4] = -(kp + kd) * cp
     urow[4] = -kd
@@ -223,6 +230,7 @@ def simulate(plant: PlantModel, gains: Gains, traj: Trajectory, vel_limit_radps:
     kp, kd, kaff = gains.kp_per_s, gains.kd / traj.period_s, gains.kaff_s
     lim = float(vel_limit_radps)
     pos = traj.pos_rad.tolist()
+    vel = (traj.vel_radps * traj.period_s).tolist()     # set-point motion per cycle [rad]
     acc = traj.acc_radps2.tolist()
     n = len(pos)
     act = [0.0] * n
@@ -233,7 +241,7 @@ def simulate(plant: PlantModel, gains: Gains, traj: Trajectory, vel_limit_radps:
     (a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33,
      g0, g1, g2, g3) = tabs[0]
     jprev = 0
-    e_prev = pos[0] - (c0 * z0 + c1 * z1 + c2 * z2 + c3 * z3)
+    y_prev = c0 * z0 + c1 * z1 + c2 * z2 + c3 * z3
     for k in range(n):
         if idx is not None:
             j = idx[k]
@@ -244,8 +252,8 @@ def simulate(plant: PlantModel, gains: Gains, traj: Trajectory, vel_limit_radps:
         y = c0 * z0 + c1 * z1 + c2 * z2 + c3 * z3
         act[k] = y
         e = pos[k] - y
-        u = kp * e + kd * (e - e_prev) + kaff * acc[k]
-        e_prev = e
+        u = kp * e + kd * (vel[k] - (y - y_prev)) + kaff * acc[k]
+        y_prev = y
         if u > lim:
             u = lim
             sat += 1

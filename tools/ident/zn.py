@@ -40,27 +40,39 @@ def _open_loop(plant: PlantModel, period_s: float, io_delay_cycles: int, w: np.n
     return out
 
 
-def ultimate_gain(plant: PlantModel, period_s: float, io_delay_cycles: int = 1) -> Ultimate:
-    """Ku [1/s] and Tu [s] of the proportional position loop (phase crossover by bisection)."""
+def ultimate_gain(plant: PlantModel, period_s: float, io_delay_cycles: int = 1,
+                  derivative: bool = False) -> Ultimate:
+    """Ku and Tu of the proportional position loop (phase crossover by bisection).
+
+    ``derivative`` True: the ultimate gain of the derivative-only loop Kd (1 - z^-1) / T G(z)
+    instead (Ku is then the dimensionless Kd at which that loop oscillates).
+    """
     w_nyq = math.pi / period_s
+
+    def loop(wv: np.ndarray) -> np.ndarray:
+        g = _open_loop(plant, period_s, io_delay_cycles, wv)
+        if derivative:
+            g = g * (1.0 - np.exp(-1j * wv * period_s)) / period_s
+        return g
+
     w = np.logspace(0, math.log10(0.999 * w_nyq), 400)
-    ph = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, w)))
-    # the position loop starts at -90 degrees (integrator); find the first -180 crossing
+    ph = np.unwrap(np.angle(loop(w)))
+    # the P loop starts at -90 degrees (integrator), the D loop at 0; find the first -180 crossing
     below = np.nonzero(ph <= -math.pi)[0]
     if below.size == 0 or below[0] == 0:
-        raise IdentError("the model's position loop never reaches -180 degrees below Nyquist: "
-                         "no ultimate gain")
+        raise IdentError("the model's loop never reaches -180 degrees below the Nyquist "
+                         "frequency: no ultimate gain")
     lo, hi = w[below[0] - 1], w[below[0]]
     w0, ph0 = lo, ph[below[0] - 1]      # a point above -180 degrees, phase known unwrapped
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        pm = np.unwrap(np.angle(_open_loop(plant, period_s, io_delay_cycles, np.array([w0, mid]))))
+        pm = np.unwrap(np.angle(loop(np.array([w0, mid]))))
         if ph0 + (pm[1] - pm[0]) > -math.pi:
             lo = mid
         else:
             hi = mid
     wu = 0.5 * (lo + hi)
-    g = _open_loop(plant, period_s, io_delay_cycles, np.array([wu]))[0]
+    g = loop(np.array([wu]))[0]
     return Ultimate(ku_per_s=float(1.0 / abs(g)), tu_s=float(2 * math.pi / wu), w_u_radps=float(wu))
 
 
