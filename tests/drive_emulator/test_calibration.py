@@ -38,7 +38,7 @@ def mae_and_zcr(recs: np.ndarray) -> tuple[float, float]:
 
 
 def good_candidates() -> list[DriveParams]:
-    """A small grid in the region a drive maker would suggest for a 160 Hz resonance."""
+    """A small grid in the region a drive maker would suggest for a 175 Hz resonance."""
     out = []
     for spd_hz, filt_ms in itertools.product((25.0, 35.0, 45.0), (0.3, 1.0)):
         out.append(DriveParams(inertia_ratio_pct=90.0, spd_gain1_hz=spd_hz,
@@ -64,7 +64,7 @@ def best_set() -> DriveParams:
 def test_factory_defaults_oscillate_on_the_default_plant(default_logs, program):
     mae, zcr = mae_and_zcr(default_logs[program])
     assert zcr > 0.10 or mae > 5.0               # the issue's criterion
-    assert mae > 3.0                             # and the error is large, not just noise
+    assert mae > 5.0                             # and the error is large, not just noise
 
 
 @pytest.mark.parametrize("program", [1, 2])
@@ -74,9 +74,10 @@ def test_small_search_finds_a_set_tracking_below_2_mm_s(best_set, default_logs, 
     assert mae < 0.5 * mae_and_zcr(default_logs[program])[0]
 
 
-def test_factory_default_velocity_loop_rings_near_the_resonance():
-    # the poor response is a real lightly damped mode, not sensor noise: at a 1 ms log the
-    # velocity error of the defaults has its spectral peak near the 160 Hz two-mass resonance
+def test_factory_default_velocity_loop_oscillates_in_the_resonance_band():
+    # the poor response is a real oscillation, not sensor noise: at a 1 ms log the velocity
+    # error of the defaults has its spectral peak where the loop phase reaches -180 deg
+    # (~1.2 ms of total delay: ~210 Hz), just above the 175 Hz mode that lifts the loop gain there
     ax = ServoAxis(Plant.default(), DriveParams())
     ax.set_log_period(1)
     ax.set_enabled(True)
@@ -88,7 +89,8 @@ def test_factory_default_velocity_loop_rings_near_the_resonance():
     freq = np.fft.rfftfreq(len(e), 1e-3)
     band = (freq > 50) & (freq < 450)
     peak = freq[band][np.argmax(spec[band])]
-    assert 120.0 < peak < 230.0
+    assert 150.0 < peak < 260.0
+    assert e.std() > 5.0
 
 
 def test_default_ramps_give_enough_samples_and_cmd_trq_above_friction(default_logs):
