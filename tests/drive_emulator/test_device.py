@@ -125,6 +125,33 @@ def test_tpdos_only_in_operational(rig):
     assert sw & 0x4F == 0x40                             # switch on disabled
 
 
+def test_rpdos_drive_the_state_machine_and_csp_target_applies_at_the_next_sync(rig):
+    r = rig()
+    r.port.send(0x000, bytes([0x01, NODE]))              # operational
+    for cw in (0x06, 0x07, 0x0F):                        # RPDO1: controlword + mode 8 (CSP)
+        r.port.send(0x200 + NODE, cw.to_bytes(2, "little") + bytes([8]))
+    r.sdo.read(0x6041, 0, U16)
+    assert r.emulator.state is State.OPERATION_ENABLED
+    assert r.sdo.read(0x6061, 0, DataType.INTEGER8) == 8
+    here = r.sdo.read(0x6064, 0, DataType.INTEGER32)
+    target = here + 2_000                                # 2 mm
+    r.port.send(0x300 + NODE, target.to_bytes(4, "little", signed=True))   # RPDO2, type 1
+    assert r.sdo.read(0x607A, 0, DataType.INTEGER32) == 0          # held until the SYNC
+    r.syncs(1)
+    assert r.sdo.read(0x607A, 0, DataType.INTEGER32) == target
+    r.syncs(50)
+    assert abs(r.sdo.read(0x6064, 0, DataType.INTEGER32) - target) < 50
+
+
+def test_rpdo_shorter_than_its_mapping_sends_emcy_0x8210(rig):
+    r = rig()
+    r.port.send(0x000, bytes([0x01, NODE]))
+    r.port.send(0x200 + NODE, b"\x06")                   # RPDO1 needs 3 bytes
+    assert wait_for(lambda: r.of(0x080 + NODE))
+    assert int.from_bytes(r.of(0x080 + NODE)[0][:2], "little") == 0x8210
+    assert r.emulator.state is State.SWITCH_ON_DISABLED  # nothing was applied
+
+
 def test_reset_node_restores_parameters_and_boots_again(rig):
     r = rig()
     r.sdo.write(0x3100, 0, 900, U16)
