@@ -95,3 +95,16 @@ def test_plant_wrong_order_raises():
 def test_trajectory_length_mismatch_raises():
     with pytest.raises(IdentError, match="differ"):
         Trajectory("x", 0.001, np.zeros(3), np.zeros(3), np.zeros(4))
+
+
+def test_simulate_with_varying_inertia_close_to_drive_with_varying_inertia():
+    # two realisations of a time-varying inertia (canonical form vs physical states, and a
+    # quantised vs a 0.2 %-step inertia): equal for constant inertia, close when it varies
+    from tools.ident.pipeline import default_trajectories
+    gains = Gains(200.0, 1.5, 0.003)
+    for tr in default_trajectories():
+        fast = simulate(true_plant(), gains, tr)
+        slow = run_on_drive(ZhaoDrive(rate_hz=1000.0, noise_radps=0.0), gains, tr, TuneConfig())
+        scale = np.max(np.abs(fast.error_rad))
+        assert np.max(np.abs(fast.error_rad - slow.error_rad)) < 0.02 * scale
+        assert fast.mse_rad2 == pytest.approx(slow.mse_rad2, rel=0.03)

@@ -22,7 +22,7 @@ from firmware_py.pdff import PdffConfig, PdffController
 from tools.ident import IdentError
 from tools.ident.optimize import TuneConfig, TuneResult, tune
 from tools.ident.simulate import (Gains, PlantModel, SimResult, Trajectory, move_345,
-                                  step_metrics, step_trajectory)
+                                  step_metrics, step_trajectory, stroke)
 from tools.ident.sinefit import frequency_point
 from tools.ident.tffit import (Datasheet, TfFit, fit_errors, fit_tf, freqresp, groups,
                                physical_values)
@@ -132,8 +132,13 @@ def run_on_drive(drive: ZhaoDrive, gains: Gains, traj: Trajectory,
 def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepConfig(),
                 tune_cfg: TuneConfig = TuneConfig(), datasheet: Datasheet | None = None,
                 trajectories: list[Trajectory] | None = None, step_rad: float = 0.1,
-                plot_dir=None) -> dict:
-    """Identify, tune, compare. Returns the document described in issue 7 (plus details)."""
+                include_stroke: bool = True, plot_dir=None) -> dict:
+    """Identify, tune, compare. Returns the document described in issue 7 (plus details).
+
+    ``include_stroke`` adds, per parameter set, the mean-square following error along the
+    10,000 mm stroke (no load, 20 mm lead, 600 mm/s peak) run on the drive model: a validation
+    figure only, the stroke is not part of the tuning cost unless passed in ``trajectories``.
+    """
     wall0 = time.perf_counter()
     drive = drive if drive is not None else ZhaoDrive(rate_hz=2000.0, noise_radps=0.05, seed=7)
     p = drive.params
@@ -145,7 +150,9 @@ def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepCo
                               current_feedback_v_per_a=p.current_feedback_v_per_a)
     if datasheet.rotor_inertia_kgm2 is None:
         raise IdentError("the datasheet must give the rotor inertia (J') to scale load inertias")
+    t_sweep = time.perf_counter()
     sw = sweep(drive, sweep_cfg)
+    sweep_wall_s = time.perf_counter() - t_sweep
     fit = fit_tf(sw.freq_hz, sw.response, nb=1, na=3)
     hf = freqresp(fit.num, fit.den, sw.freq_hz)
     amp_err, ph_err = fit_errors(sw.response, hf)
@@ -175,9 +182,13 @@ def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepCo
         m = step_metrics(sr, step_rad, k0)
         mse = sum(t.weight * run_on_drive(vdrive, g, t, tune_cfg).mse_rad2 for t in trajs)
         responses[name] = sr
-        comparison.append({"name": name, "settling_ms": m.settling_ms,
-                           "overshoot_pct": m.overshoot_pct, "tracking_mse": mse,
-                           "kp_per_s": g.kp_per_s, "kd": g.kd, "kaff_s": g.kaff_s})
+        entry = {"name": name, "settling_ms": m.settling_ms, "overshoot_pct": m.overshoot_pct,
+                 "tracking_mse": mse, "kp_per_s": g.kp_per_s, "kd": g.kd, "kaff_s": g.kaff_s}
+        if include_stroke:
+            sk = run_on_drive(vdrive, g, stroke(period_s=tune_cfg.period_s), tune_cfg)
+            entry["stroke_mse_rad2"] = sk.mse_rad2
+            entry["stroke_max_error_rad"] = float(np.max(np.abs(sk.error_rad)))
+        comparison.append(entry)
     by = {c["name"]: c for c in comparison}
     reduction = {k: 100.0 * (1.0 - by["fibonacci"][k] / by["ziegler_nichols"][k])
                  if by["ziegler_nichols"][k] not in (0.0, math.inf) else None
@@ -209,7 +220,7 @@ def run_offline(drive: ZhaoDrive | None = None, sweep_cfg: SweepConfig = SweepCo
         "comparison": comparison,
         "reduction_vs_zn_pct": reduction,
         "sweep": {"frequencies": int(sw.freq_hz.size), "samples": sw.samples,
-                  "simulated_s": sw.simulated_s},
+                  "simulated_s": sw.simulated_s, "wall_s": sweep_wall_s},
         "wall_s": time.perf_counter() - wall0,
     }
     if plot_dir is not None:
