@@ -24,7 +24,7 @@ import threading
 import time
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from protocol import formats as f
 from protocol.cobid import check_node_id, sdo_rx_cobid, sdo_tx_cobid
@@ -134,12 +134,23 @@ class _State:
 class SdoServer:
     """The device side of one SDO channel: one request payload in, one response out."""
 
-    def __init__(self, od: ObjectDictionary, node_id: int, *, block_size: int = 127) -> None:
-        """``block_size``: segments per block this server asks for in a block download."""
+    def __init__(self, od: ObjectDictionary, node_id: int, *, block_size: int = 127,
+                 timeout_s: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        """``block_size``: segments per block this server asks for in a block download.
+        ``timeout_s``: an open segmented or block transfer that saw no frame for this long is
+        dropped when the next frame arrives, which is then served as a fresh request (so a
+        master that vanished mid-transfer cannot leave the server deaf to new requests).
+        ``clock`` returns seconds (injectable for tests)."""
         if not 1 <= block_size <= 127:
             raise ValueError(f"block size must be 1..127 segments, got {block_size}")
+        if timeout_s <= 0:
+            raise ValueError(f"timeout must be > 0 s, got {timeout_s}")
         self.od = od
         self.block_size = block_size
+        self.timeout_s = float(timeout_s)
+        self._clock = clock
+        self._last_s = 0.0
+        self.expired_transfers = 0
         self.node_id = check_node_id(node_id)
         self.rx_cobid = sdo_rx_cobid(node_id)
         self.tx_cobid = sdo_tx_cobid(node_id)
@@ -176,6 +187,11 @@ class SdoServer:
         """Answer one request with every frame it calls for, in order (none, one, or a
         whole block of a block upload). Never raises."""
         with self._lock:
+            now = self._clock()
+            if self._s.kind is not _Transfer.IDLE and now - self._last_s > self.timeout_s:
+                self._s = _State()
+                self.expired_transfers += 1
+            self._last_s = now
             try:
                 out = self._handle(bytes(data))
             except SdoAbortError as exc:
@@ -482,6 +498,10 @@ class SdoClient:
                     self.stale_frames += 1
                     continue
                 return self._check_abort(response, index, sub)
+            if retry:
+                # close whatever the server may still hold open (a half-done transfer, a
+                # block download that swallows frames) before asking again
+                self._send_abort(index, sub, SdoAbortCode.TIMED_OUT)
         if not retry:
             self._send_abort(index, sub, SdoAbortCode.TIMED_OUT)
         raise SdoTimeoutError(

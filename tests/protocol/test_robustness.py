@@ -21,7 +21,8 @@ def device():
     od = sample_od()
     add_cia402_objects(od)
     add_pdo_objects(od, NODE)
-    return od, SdoServer(od, NODE)
+    # a frozen clock: no transfer expires mid-run, whatever the machine's load
+    return od, SdoServer(od, NODE, clock=lambda: 0.0)
 
 
 def check_response(request: bytes, response: bytes | None, in_block: bool = False) -> str:

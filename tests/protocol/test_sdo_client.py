@@ -82,7 +82,9 @@ def test_lost_initiate_response_is_retried(port, od):
     od.set((0x1017, 0), 7)
     client = SdoClient(port, 5, timeout=0.05, retries=2)
     assert client.read(0x1017, 0, DataType.UNSIGNED16) == 7
-    assert sent(port) == ["40 17 10 00 00 00 00 00"] * 2
+    # after the timeout the client aborts (closing anything half open), then asks again
+    assert sent(port) == ["40 17 10 00 00 00 00 00", "80 17 10 00 00 00 04 05",
+                          "40 17 10 00 00 00 00 00"]
 
 
 def test_silent_server_raises_timeout_after_1_plus_retries_attempts(od):
@@ -90,7 +92,7 @@ def test_silent_server_raises_timeout_after_1_plus_retries_attempts(od):
     client = SdoClient(port, 5, timeout=0.02, retries=2)
     with pytest.raises(SdoTimeoutError):
         client.upload(0x1017, 0)
-    assert len(port.sent) == 3
+    assert sent(port) == ["40 17 10 00 00 00 00 00", "80 17 10 00 00 00 04 05"] * 3
 
 
 def test_timeout_mid_segment_sends_abort_05040000(port):
@@ -118,7 +120,8 @@ def test_response_naming_another_object_is_skipped_as_stale_then_retried(port, o
     client = SdoClient(port, 5, timeout=0.05)
     assert client.read(0x1017, 0, DataType.UNSIGNED16) == 9
     assert client.stale_frames == 1
-    assert sent(port) == ["40 17 10 00 00 00 00 00"] * 2
+    assert sent(port) == ["40 17 10 00 00 00 00 00", "80 17 10 00 00 00 04 05",
+                          "40 17 10 00 00 00 00 00"]
 
 
 def test_late_abort_for_another_object_does_not_fail_the_transfer(port, od):

@@ -265,3 +265,23 @@ def test_hook_bug_becomes_general_error_08000000_not_exception(srv, od):
 def test_live_provider_value_is_uploaded(srv, od):
     od.on_read((0x1017, 0), lambda: 0x1234)
     run_trace(srv, [("40 17 10 00 00 00 00 00", "4b 17 10 00 34 12 00 00")])
+
+
+def test_transfer_idle_longer_than_timeout_is_dropped_and_next_frame_served_fresh(od):
+    now = [0.0]
+    srv = SdoServer(od, 5, timeout_s=1.0, clock=lambda: now[0])
+    assert srv.handle(h("c6 00 20 00 0a 00 00 00")) == h("a4 00 20 00 7f 00 00 00")
+    now[0] = 0.5
+    assert srv.handle(h("40 17 10 00 00 00 00 00")) is None      # still a block segment
+    now[0] = 1.6
+    assert srv.handle(h("40 17 10 00 00 00 00 00")) == h("4b 17 10 00 00 00 00 00")
+    assert srv.expired_transfers == 1
+
+
+def test_transfer_within_timeout_continues(od):
+    now = [0.0]
+    srv = SdoServer(od, 5, timeout_s=1.0, clock=lambda: now[0])
+    srv.handle(h("40 08 10 00 00 00 00 00"))
+    now[0] = 0.9
+    assert srv.handle(h("60 00 00 00 00 00 00 00")) == h("00 73 65 72 76 6f 74 75")
+    assert srv.expired_transfers == 0
