@@ -64,16 +64,16 @@ class LoadParams:
     | inertia_ratio_pct | % | 90 | true load inertia / rotor inertia, referred to the motor |
     | resonance_hz | Hz | 175 | free two-mass resonance sqrt(K (1/J_m + 1/J_l)) / 2 pi; 0 = rigid |
     | damping_ratio | - | 0.05 | damping ratio of that mode (spring damper c = 2 zeta sqrt(K J_red)) |
-    | coulomb_friction_nm | N m | 0.006 | load-side dry friction |
-    | viscous_friction_nm_s_per_rad | N m s/rad | 2e-5 | load-side viscous friction (motor speed) |
+    | coulomb_friction_nm | N m | 0.003 | load-side dry friction |
+    | viscous_friction_nm_s_per_rad | N m s/rad | 1e-5 | load-side viscous friction (motor speed) |
     | softening_torque_nm | N m | 0.05 | spring torque above which the incremental stiffness halves (a preloaded ball nut lifting off); 0 = linear spring |
     """
 
     inertia_ratio_pct: float = 90.0
     resonance_hz: float = 175.0
     damping_ratio: float = 0.05
-    coulomb_friction_nm: float = 0.006
-    viscous_friction_nm_s_per_rad: float = 2.0e-5
+    coulomb_friction_nm: float = 0.003
+    viscous_friction_nm_s_per_rad: float = 1.0e-5
     softening_torque_nm: float = 0.05
 
 

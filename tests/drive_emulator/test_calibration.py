@@ -108,7 +108,7 @@ def test_default_ramps_give_enough_samples_and_cmd_trq_above_friction(default_lo
     inertia_nm = p.total_inertia_kgm2 * cfg.accel_mm_s2 * 2 * math.pi / 20.0
     friction_nm = (p.load.coulomb_friction_nm
                    + p.load.viscous_friction_nm_s_per_rad * 400.0 * 2 * math.pi / 20.0)
-    assert inertia_nm > 2.9 * friction_nm
+    assert inertia_nm > 3.0 * friction_nm
 
 
 @pytest.mark.parametrize("setting, truth", [(90.0, 1.0), (50.0, 1.9 / 1.5)])
