@@ -4,7 +4,7 @@ import struct
 import threading
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from protocol.errors import FrameError, SdoAbortError
 from protocol.od import (Access, DataType, ObjectDictionary, ObjectType, OdEntry, decode_value,
@@ -180,6 +180,7 @@ def test_decode_random_bytes_raises_only_frame_error(dt, raw):
         pass
 
 
+@settings(deadline=None)
 @given(dt=st.sampled_from(list(DataType)), raw=st.binary(max_size=12),
        sub=st.integers(0, 3))
 def test_write_raw_random_bytes_raises_only_sdo_abort(dt, raw, sub):

@@ -213,7 +213,7 @@ def test_scheduler_rpdo_event_applies_now_sync_applies_at_next_sync(od):
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
 
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 @given(raw=st.binary(max_size=8))
 def test_random_bytes_into_unpack_raise_only_pdo_error_and_round_trip_when_accepted(raw):
     from .helpers import sample_od

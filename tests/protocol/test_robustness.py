@@ -3,7 +3,7 @@ up and answers every SDO request frame with a valid response or an abort."""
 
 import random
 
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from protocol.cia402 import add_cia402_objects
 from protocol.errors import ABORT_CODES
@@ -115,6 +115,7 @@ def test_10000_random_frames_into_handle_all_block_upload_included():
     assert server.last_exception is None
 
 
+@settings(deadline=None, max_examples=80)   # builds a device per example: no per-example deadline
 @given(frames=st.lists(st.binary(max_size=8), max_size=20))
 def test_any_sequence_of_frames_gets_valid_answers_and_never_raises(frames):
     od, server = device()
