@@ -69,6 +69,11 @@ def peer():
     network = canopen.Network()
     network.connect(interface="virtual", channel=channel)
     node = BaseNode402(NODE, canopen_od(emulator.dictionary))
+    # the library's timeouts (0.2 .. 0.8 s) assume an idle machine; the test machine is shared
+    node.TIMEOUT_CHECK_TPDO = 1.0
+    node.TIMEOUT_SWITCH_STATE_SINGLE = 2.0
+    node.TIMEOUT_SWITCH_STATE_FINAL = 4.0
+    node.TIMEOUT_SWITCH_OP_MODE = 2.0
     network.add_node(node)
     emulator.start()
     try:
@@ -95,10 +100,13 @@ def test_base_node_402_walks_every_state_to_operation_enabled(peer):
         assert node.state == target
         assert emulator.state is ours
     assert emulator.axis.enabled
-    # quick stop and back through SWITCH ON DISABLED (transitions 11, 12), then down again
+    # quick stop with option code 6 (stay in QUICK STOP ACTIVE), back by transition 16; with
+    # the default option 2 a drive at rest leaves that state at once (tested in test_cia402)
+    node.sdo[0x605A].raw = 6
     node.state = "QUICK STOP ACTIVE"
-    assert wait_until(lambda: emulator.state is State.SWITCH_ON_DISABLED)
+    assert emulator.state is State.QUICK_STOP_ACTIVE
     node.state = "OPERATION ENABLED"
+    assert emulator.state is State.OPERATION_ENABLED
     node.state = "SWITCHED ON"
     assert emulator.state is State.SWITCHED_ON and not emulator.axis.enabled
     node.state = "SWITCH ON DISABLED"

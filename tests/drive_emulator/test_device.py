@@ -178,7 +178,7 @@ def test_reset_communication_keeps_application_parameters(rig):
 def test_master_heartbeat_loss_sends_emcy_0x8130_and_faults(rig):
     r = rig()
     master = 0x21
-    r.sdo.write(0x1016, 1, master << 16 | 60, U32)       # watch node 0x21, 60 ms
+    r.sdo.write(0x1016, 1, master << 16 | 300, U32)      # watch node 0x21, 300 ms
     for word in (0x06, 0x07, 0x0F):
         r.sdo.write(0x6040, 0, word, U16)
     for _ in range(5):                                    # alive for a while ...
