@@ -121,7 +121,8 @@ def transfer_function(p: ZhaoParams, load_inertia_kgm2: float = 0.0,
     return num, den
 
 
-def frequency_response(p: ZhaoParams, freq_hz: np.ndarray, load_inertia_kgm2: float = 0.0) -> np.ndarray:
+def frequency_response(p: ZhaoParams, freq_hz: np.ndarray,
+                       load_inertia_kgm2: float = 0.0) -> np.ndarray:
     """Complex omega / vel_cmd at ``freq_hz`` (the true continuous model)."""
     num, den = transfer_function(p, load_inertia_kgm2)
     s = 2j * np.pi * np.asarray(freq_hz, dtype=float)

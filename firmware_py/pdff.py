@@ -178,7 +178,8 @@ class PdffController:
         i = self.inp
         o = self.out
         if not (math.isfinite(i.cmd_pos) and math.isfinite(i.act_pos) and math.isfinite(i.cmd_acc)
-                and math.isfinite(i.cmd_vel) and math.isfinite(i.kp) and math.isfinite(i.kd) and math.isfinite(i.kaff)):
+                and math.isfinite(i.cmd_vel) and math.isfinite(i.kp) and math.isfinite(i.kd)
+                and math.isfinite(i.kaff)):
             self._fail(PdffError.NONFINITE_INPUT)
             return
         if i.kp < 0.0 or i.kd < 0.0 or i.kaff < 0.0:

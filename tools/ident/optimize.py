@@ -16,8 +16,9 @@ Robustness constraint: a gain set is admissible only if the linear closed loop s
 Kp and Kd multiplied by ``gain_margin`` at every load inertia the trajectories visit (checked at
 the minimum, the mean and the maximum) and, with ``check_unloaded`` (default), the loop must at
 least be stable on the bare motor: a set tuned for the loaded axis alone can be unstable when the
-load comes off (it happens with this plant: the best loaded set oscillates unloaded). The default 1.25 is the margin the Ziegler-Nichols rule
-itself keeps (Kp = 0.8 Ku); inadmissible sets cost +inf. Without it the mean-square error keeps
+load comes off (it happens with this plant: the best loaded set oscillates unloaded). The
+default margin 1.25 is the one the Ziegler-Nichols rule itself keeps (Kp = 0.8 Ku);
+inadmissible sets cost +inf. Without it the mean-square error keeps
 falling toward the stability limit, because the model has no noise and no torque limit.
 
 Gain units: Kp [1/s], Kd [-], Kaff [s] (see firmware_py.pdff).
@@ -26,7 +27,7 @@ Gain units: Kp [1/s], Kd [-], Kaff [s] (see firmware_py.pdff).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -93,7 +94,8 @@ def _inertia_ratios(plant: PlantModel, trajectories: list[Trajectory]) -> list[f
 
 
 def _stable(plant: PlantModel, g: Gains, rho: float, cfg: TuneConfig) -> bool:
-    return bool(np.max(np.abs(closed_loop_poles(plant, g, cfg.period_s, cfg.io_delay_cycles, rho))) < 1.0)
+    poles = closed_loop_poles(plant, g, cfg.period_s, cfg.io_delay_cycles, rho)
+    return bool(np.max(np.abs(poles)) < 1.0)
 
 
 def admissible(plant: PlantModel, gains: Gains, ratios: list[float], cfg: TuneConfig) -> bool:
@@ -105,7 +107,8 @@ def admissible(plant: PlantModel, gains: Gains, ratios: list[float], cfg: TuneCo
     return all(_stable(plant, g, r, cfg) for r in ratios)
 
 
-def tune(plant: PlantModel, trajectories: list[Trajectory], cfg: TuneConfig = TuneConfig()) -> TuneResult:
+def tune(plant: PlantModel, trajectories: list[Trajectory],
+         cfg: TuneConfig = TuneConfig()) -> TuneResult:
     if not trajectories:
         raise IdentError("tuning needs at least one trajectory")
     for t in trajectories:

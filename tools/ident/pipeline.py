@@ -20,11 +20,11 @@ import numpy as np
 from drive_emulator.zhao import ZhaoDrive
 from firmware_py.pdff import PdffConfig, PdffController
 from tools.ident import IdentError
-from tools.ident.optimize import TuneConfig, TuneResult, tune
+from tools.ident.optimize import TuneConfig, tune
 from tools.ident.simulate import (Gains, PlantModel, SimResult, Trajectory, move_345,
                                   step_metrics, step_trajectory, stroke)
 from tools.ident.sinefit import frequency_point
-from tools.ident.tffit import (Datasheet, TfFit, fit_errors, fit_tf, freqresp, groups,
+from tools.ident.tffit import (Datasheet, fit_errors, fit_tf, freqresp, groups,
                                physical_values)
 from tools.ident.zn import ultimate_gain, zn_pd
 

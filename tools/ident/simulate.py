@@ -23,7 +23,7 @@ error [rad^2]; the Delta robot's forward kinematics come with a later issue).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

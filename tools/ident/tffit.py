@@ -56,7 +56,8 @@ def fit_errors(h_ref: np.ndarray, h_fit: np.ndarray) -> tuple[float, float]:
     return float(np.max(np.abs(amp))), float(np.max(np.abs(ph)))
 
 
-def _levy(s: np.ndarray, h: np.ndarray, w: np.ndarray, nb: int, na: int) -> tuple[np.ndarray, np.ndarray]:
+def _levy(s: np.ndarray, h: np.ndarray, w: np.ndarray, nb: int,
+          na: int) -> tuple[np.ndarray, np.ndarray]:
     cols = []
     for j in range(nb + 1):
         cols.append(s ** j)
@@ -219,10 +220,11 @@ class PhysicalValues:
     values: Datasheet                      # known and solved values (None = still unknown)
     solved: tuple[str, ...]                # names solved from the groups
     unresolved: tuple[str, ...]            # names neither given nor determinable
-    consistency: tuple[tuple[str, float], ...]   # (equation, relative residual) for over-determined ones
+    consistency: tuple[tuple[str, float], ...]   # (equation, relative residual), over-determined
 
 
-def physical_values(g: ParameterGroups, datasheet: Datasheet, command_v_per_radps: float) -> PhysicalValues:
+def physical_values(g: ParameterGroups, datasheet: Datasheet,
+                    command_v_per_radps: float) -> PhysicalValues:
     """Solve the four group equations for the parameters the datasheet leaves unknown.
 
     Equations: alpha_T = c * alpha_ratio; Kpi K_T = drive_gain J' L; K_E K_T = emf_gain J' L;
