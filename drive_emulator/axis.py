@@ -30,7 +30,7 @@ import numpy as np
 
 from drive_emulator.dynamics import continuous_matrices, discretise
 from drive_emulator.log import LogBuffer
-from drive_emulator.params import INTEGRAL_OFF_MS, DriveParams
+from drive_emulator.params import INTEGRAL_OFF_MS, DriveParams, validate_params
 from drive_emulator.plant import Plant
 from drive_emulator.programs import StopProfile, TestRunConfig, make_program
 
@@ -109,6 +109,7 @@ class ServoAxis:
         self._noise_i = _NOISE_BLOCK
         self._noise_load: list[float] = []
         self._noise_trq: list[float] = []
+        validate_params(params)
         self._apply_params(params)
         self._log_countdown = self._log_steps()
         self._sum_af = 0.0
@@ -232,6 +233,7 @@ class ServoAxis:
         """Take a whole parameter set; it applies atomically at the next step boundary."""
         if not isinstance(params, DriveParams):
             raise TypeError("set_params needs a DriveParams")
+        validate_params(params)
         self._pending_params = params
         self._dirty = True
 

@@ -122,6 +122,19 @@ def params_from_raw(raw: dict[int, int]) -> DriveParams:
     return DriveParams(**kwargs)
 
 
+def validate_params(p: DriveParams) -> None:
+    """Raise ParamError (naming the field) if a value lies outside its object's raw range."""
+    for spec in PARAMETERS + (MAX_TORQUE_SPEC,):
+        value = getattr(p, spec.field)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+            raise ParamError(f"{spec.field}: must be a number (got {value!r})")
+        raw = value / spec.scale
+        if not spec.min_raw - 1e-6 <= raw <= spec.max_raw + 1e-6:
+            lo, hi = spec.min_raw * spec.scale, spec.max_raw * spec.scale
+            raise ParamError(f"{spec.field}: {value!r} outside {lo:g}..{hi:g} "
+                             f"(0x{spec.index:04X} {spec.name})")
+
+
 def params_to_raw(p: DriveParams) -> dict[int, int]:
     """Raw bus values of every entry in PARAMETERS plus 0x6072."""
     return {spec.index: spec.to_raw(getattr(p, spec.field))

@@ -78,3 +78,20 @@ def test_unknown_index_raises_param_error():
                               for s in PARAMETERS + (MAX_TORQUE_SPEC,)}))
 def test_raw_to_engineering_to_raw_round_trip_is_exact(raw):
     assert params_to_raw(params_from_raw(raw)) == raw
+
+
+@pytest.mark.parametrize("field, value", [("spd_int1_ms", 0.0), ("spd_gain2_hz", -1.0),
+                                          ("stiffness", 21), ("max_torque_pct", 600.0),
+                                          ("vff_pct", float("nan"))])
+def test_engineering_value_outside_the_object_range_is_refused_naming_the_field(field, value):
+    from drive_emulator.axis import ServoAxis
+    from drive_emulator.params import validate_params
+    from drive_emulator.plant import Plant
+    bad = DriveParams(**{field: value})
+    with pytest.raises(ParamError, match=field):
+        validate_params(bad)
+    axis = ServoAxis(Plant.default())
+    with pytest.raises(ParamError, match=field):
+        axis.set_params(bad)
+    with pytest.raises(ParamError, match=field):
+        ServoAxis(Plant.default(), bad)

@@ -6,11 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drive_emulator.axis import AxisMode, ServoAxis
 from drive_emulator.dynamics import continuous_matrices, discretise, expm
-from drive_emulator.params import DriveParams
+from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS, DriveParams, params_from_raw
 from drive_emulator.plant import Plant
+from drive_emulator.programs import TestRunConfig
 
 JM = 2.6e-5          # rotor inertia, kg m^2
 LEAD = 20.0          # mm per revolution
@@ -309,3 +312,22 @@ def test_softening_spring_is_linear_below_and_tends_to_half_stiffness_far_above(
         peaks.append(max(tw))
     assert peaks[-1] == pytest.approx(peaks[0], rel=0.02)
     assert peaks[0] > 50 * soft / k
+
+
+@settings(max_examples=25, deadline=None)
+@given(raw=st.fixed_dictionaries({s.index: st.integers(s.min_raw, s.max_raw)
+                                  for s in PARAMETERS + (MAX_TORQUE_SPEC,)}),
+       program=st.integers(1, 3))
+def test_any_parameter_set_in_range_keeps_every_signal_finite_and_torque_limited(raw, program):
+    params = params_from_raw(raw)
+    ax = ServoAxis(Plant.default(), params)
+    ax.set_log_period(10)
+    ax.set_enabled(True)
+    ax.start_program(TestRunConfig(program=program))
+    ax.run(0.4)
+    recs = ax.log.records()
+    for name in ("cmd_vel", "act_vel", "cmd_pos", "act_pos", "cmd_trq", "act_trq",
+                 "following_error"):
+        assert np.all(np.isfinite(recs[name]))
+    limit = min(3.82 / 1.27 * 100.0, params.max_torque_pct)
+    assert np.all(np.abs(recs["act_trq"]) <= limit + 2.0)     # + sensor noise
