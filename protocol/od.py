@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import threading
 from dataclasses import dataclass
 from enum import Enum, IntEnum
@@ -89,9 +90,24 @@ def is_integer_type(data_type: DataType) -> bool:
     return DataType(data_type) in _INTEGER_LIMITS
 
 
+def normalise(data_type: DataType, value: object) -> object:
+    """Plain Python numbers from numpy (or other ``numbers``) scalars: int for the integer
+    types, float for REAL32, bool for BOOLEAN; other values are returned unchanged."""
+    if isinstance(value, bool):
+        return value
+    if data_type is DataType.REAL32 and isinstance(value, numbers.Real):
+        return float(value)
+    if data_type in _INTEGER_LIMITS and isinstance(value, numbers.Integral):
+        return int(value)
+    if data_type is DataType.BOOLEAN and type(value).__name__ == "bool_":   # numpy.bool_
+        return bool(value)
+    return value
+
+
 def encode_value(data_type: DataType, value: object) -> bytes:
     """Encode a Python value as CANopen bytes. A value the type cannot hold -> FrameError."""
     data_type = DataType(data_type)
+    value = normalise(data_type, value)
     if data_type is DataType.VISIBLE_STRING:
         if isinstance(value, (bytes, bytearray)):
             return bytes(value)
@@ -391,6 +407,7 @@ class ObjectDictionary:
         runs no on_write hook. Raises SdoAbortError when the value does not fit."""
         k = self._key(key)
         entry = self._entries[k]
+        value = normalise(entry.data_type, value)
         if entry.data_type is DataType.BOOLEAN and not isinstance(value, bool) and value in (0, 1):
             value = bool(value)
         if entry.data_type is DataType.REAL32 and isinstance(value, (int, float)) and not isinstance(value, bool):

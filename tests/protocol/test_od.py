@@ -209,3 +209,19 @@ def test_real32_beyond_float32_range_aborts_06090030():
     assert info.value.code == 0x06090030
     with pytest.raises(ValueError):
         ObjectDictionary().add(OdEntry(0x2000, 0, "y", DataType.REAL32, Access.RW, 1e39))
+
+
+def test_numpy_scalars_are_stored_and_encoded_as_plain_numbers():
+    import numpy as np
+    od = sample_od()
+    od.set("Offset", np.int64(-12))
+    assert od.get("Offset") == -12 and type(od.get("Offset")) is int
+    od.set("Gain", np.float32(2.5))
+    assert type(od.get("Gain")) is float
+    od.set("Enable", np.bool_(True))
+    assert od.get("Enable") is True
+    od.on_read("Max speed", lambda: np.int32(-3))     # a live provider returning numpy
+    assert od.read_raw(0x2010, 2) == struct.pack("<i", -3)
+    with pytest.raises(SdoAbortError) as info:
+        od.set("Offset", np.int64(5000))
+    assert info.value.code == 0x06090031
