@@ -47,8 +47,8 @@ Parameters (``ZhaoParams``; Table 3 of the paper unless said otherwise):
 ``ZhaoDrive`` simulates the model exactly (matrix exponential) at a configurable step rate,
 with seeded Gaussian noise on the measured velocity. ``step(vel_cmd)`` holds the command over
 the step (what a cyclic controller sees); ``step_ramp(vel_cmd)`` ramps the command linearly
-from the previous value over the step (what a drive's internal signal generator, running much
-faster than the trace, delivers: no half-sample hold delay). Position is the integral of the
+from the previous value over the step (no half-sample hold delay); ``run_sine`` is the drive's
+signal generator, whose sine is integrated exactly between trace samples. Position is the integral of the
 true velocity.
 """
 
@@ -259,7 +259,7 @@ class ZhaoDrive:
 
     def run_sine(self, amplitude_radps: float, freq_hz: float, n_samples: int,
                  settle_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The signal generator: command A sin(2 pi f t) from rest, ramp-interpolated.
+        """The signal generator: command A sin(2 pi f t), t from the call, exactly integrated.
 
         Settles for ``settle_s`` (not recorded), then records ``n_samples`` at ``rate_hz``.
         Returns (t_s, commanded_radps, measured_radps), t measured from the first record.
@@ -272,12 +272,30 @@ class ZhaoDrive:
             raise ZhaoModelError(f"n_samples must be >= 1, got {n_samples}")
         w = 2.0 * math.pi * freq_hz
         n_settle = int(round(settle_s * self.rate_hz))
+        # The generator's sine is part of the exact discretisation: the state is augmented with
+        # the oscillator (sin, cos), so the command between trace samples is the true sine, as
+        # from a generator running at the current-loop rate, not an interpolation of the samples
+        # (linear interpolation would attenuate the fundamental by sinc^2(w T / 2)).
+        m = np.zeros((6, 6))
+        m[:4, :4] = self._a
+        m[:4, 4] = self._b * amplitude_radps
+        m[4, 5] = w
+        m[5, 4] = -w
+        e = expm(m * self.period_s)
+        xa = np.zeros(6)
+        xa[:4] = self._x
+        t0 = self.time_s
+        xa[5] = 1.0                      # sin(0) = 0, cos(0) = 1
         t_all = (np.arange(n_settle + n_samples) + 1) * self.period_s
         cmd_all = amplitude_radps * np.sin(w * t_all)
         meas = np.empty(n_samples)
         for k in range(n_settle + n_samples):
-            y = self.step_ramp(float(cmd_all[k]))
+            xa = e @ xa
+            self._x = xa[:4]
+            y = self._measure()
             if k >= n_settle:
                 meas[k - n_settle] = y
+        self._last_cmd = float(cmd_all[-1])
+        self.time_s = t0 + (n_settle + n_samples) * self.period_s
         t = t_all[n_settle:] - t_all[n_settle]
         return t, cmd_all[n_settle:].copy(), meas

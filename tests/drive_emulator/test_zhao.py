@@ -88,3 +88,14 @@ def test_params_non_positive_value_raises(field):
 def test_step_non_finite_command_raises():
     with pytest.raises(ZhaoModelError):
         ZhaoDrive().step(float("nan"))
+
+
+def test_sine_generator_matches_analytic_steady_state_response_sample_by_sample():
+    d = ZhaoDrive(rate_hz=2000.0, noise_radps=0.0)
+    f = 45.0
+    t, u, y = d.run_sine(2.0, f, 400, settle_s=1.0)
+    h = frequency_response(d.params, np.array([f]))[0]
+    t_abs = t + 1.0 + 1.0 / 2000.0        # the first record is one step after the settle time
+    expected = 2.0 * abs(h) * np.sin(2 * math.pi * f * t_abs + np.angle(h))
+    np.testing.assert_allclose(y, expected, atol=1e-6)
+    np.testing.assert_allclose(u, 2.0 * np.sin(2 * math.pi * f * t_abs), atol=1e-9)

@@ -82,3 +82,12 @@ def test_physical_values_underdetermined_reports_unresolved():
     pv = physical_values(g, Datasheet(torque_constant_nm_per_a=1.58), 0.106)
     assert "rotor_inertia_kgm2" in pv.unresolved
     assert pv.values.speed_feedback_v_s_per_rad == pytest.approx(0.106)
+
+
+def test_identification_noise_free_zhao_recovers_coefficients_to_1e6():
+    drive = ZhaoDrive(rate_hz=2000.0, noise_radps=0.0)
+    sw = sweep(drive, SweepConfig(count=8, record_s=0.1))
+    fit = fit_tf(sw.freq_hz, sw.response)
+    num, den = transfer_function(drive.params)
+    assert fit.num == pytest.approx(num / den[0], rel=1e-6)
+    assert fit.den == pytest.approx(den / den[0], rel=1e-6)
