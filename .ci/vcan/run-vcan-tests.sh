@@ -21,8 +21,12 @@
 #                          the KVM run never reached the tests.
 #   SERVOTUNE_VM_TIMEOUT_S bound on one VM run (default 900 s).
 #   SERVOTUNE_VNG_VENV     where virtme-ng is installed (default .ci/vcan/.venv-vng).
-#   SERVOTUNE_VCAN_PYTEST_ARGS extra pytest arguments inside the VM (e.g. "-k cansend").
+#   SERVOTUNE_VCAN_PYTEST_ARGS extra pytest arguments for the run inside the VM, split on
+#                          spaces (e.g. "-k cansend").
 set -euo pipefail
+# The whole script is one block: bash parses it completely before running any of it, so a
+# checkout that changes while the stage runs (a long VM run) cannot change what it does.
+{
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 SELF="$HERE/$(basename "${BASH_SOURCE[0]}")"
@@ -41,7 +45,7 @@ secs() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f", b - a }'; }
 
 # ---- inside the VM -------------------------------------------------------------------------
 if [[ "${1:-}" == "--in-guest" ]]; then
-    status_dir="$2"
+    status_dir="$2"     # pytest arguments follow it
     date +%s.%N > "$status_dir/guest_start"
     modprobe vcan
     ip link show vcan0 > /dev/null 2>&1 || ip link add dev vcan0 type vcan
@@ -51,11 +55,11 @@ if [[ "${1:-}" == "--in-guest" ]]; then
     cd "$ROOT"
     suite_t0=$(now)
     rc=0
-    # The checkout is read-only in the guest: no cache folder. The guest is slow: no
-    # hypothesis database either (none of these tests uses it; the plugin still loads).
-    # shellcheck disable=SC2086
-    "$PY" -m pytest -m vcan tests/vcan -q -p no:cacheprovider -rs \
-        ${SERVOTUNE_VCAN_PYTEST_ARGS:-} || rc=$?
+    # The checkout is read-only in the guest: no cache folder. Hypothesis's pytest plugin is
+    # most of pytest's start-up time in the slow guest; @given works without it.
+    "$PY" -m pytest -m vcan tests/vcan -q -p no:cacheprovider -p no:hypothesispytest \
+        -rs --durations=10 \
+        "${@:3}" || rc=$?
     secs "$suite_t0" "$(now)" > "$status_dir/suite_s"
     echo "$rc" > "$status_dir/pytest_rc"
     exit "$rc"
@@ -64,7 +68,7 @@ fi
 # ---- on the host: install what is missing (idempotent) -------------------------------------
 export CI="${CI:-true}" DEBIAN_FRONTEND=noninteractive
 cd "$ROOT"
-[[ -x "$PY" ]] || die "$PY not found: install the project first (make test-unit or make demo)"
+[[ -x "$PY" ]] || die "$PY not found: install the project first (make demo sets up .venv)"
 
 apt_install() {
     apt-get -o DPkg::Lock::Timeout=300 install -y -q --no-install-recommends "$@"
@@ -128,8 +132,11 @@ vm() {
     while [[ "$1" != "--" ]]; do args+=("$1"); shift; done
     shift
     cmd="$*"
+    # qemu opens /proc/self/fd/1 and /proc/self/fd/2 again for the guest's output, and a file
+    # is truncated then: a CI log redirected to a file would lose all that came before. Through
+    # pipes the log stays whole; pipefail keeps vng's status.
     timeout --kill-after=30 "$VM_TIMEOUT_S" vng -r "$KERNEL" "${args[@]}" --cpus 2 \
-        --memory 2G --rwdir "$status_dir" --exec "$cmd" < /dev/null
+        --memory 2G --rwdir "$status_dir" --exec "$cmd" < /dev/null 2> >(cat >&2) | cat
 }
 
 kvm_boots() {
@@ -153,6 +160,8 @@ case "$ACCEL" in
     *) die "SERVOTUNE_VCAN_ACCEL must be tcg, kvm or auto (got '$ACCEL')" ;;
 esac
 
+# shellcheck disable=SC2206  # split on purpose: a list of pytest arguments
+PYTEST_ARGS=(${SERVOTUNE_VCAN_PYTEST_ARGS:-})
 status_dir="$(mktemp -d "${TMPDIR:-/tmp}/servotune-vcan.XXXXXX")"
 watcher=""
 cleanup() {
@@ -169,8 +178,10 @@ run_vm() {
     (while [[ ! -e "$status_dir/guest_start" ]]; do sleep 0.2; done; now > "$status_dir/.seen") &
     watcher=$!
     vm_rc=0
-    vm "${accel_args[@]}" -- "bash $(printf %q "$SELF") --in-guest $(printf %q "$status_dir")" \
-        || vm_rc=$?
+    # The guest does not inherit this environment: everything it needs is on its command line.
+    local guest_cmd
+    guest_cmd="bash $(printf '%q ' "$SELF" --in-guest "$status_dir" "${PYTEST_ARGS[@]}")"
+    vm "${accel_args[@]}" -- "$guest_cmd" || vm_rc=$?
     kill "$watcher" 2> /dev/null || true
     wait "$watcher" 2> /dev/null || true
     watcher=""
@@ -208,3 +219,4 @@ case "$rc" in
     *) say "error: vcan tests failed inside the VM (pytest exit $rc)" >&2 ;;
 esac
 exit "$rc"
+}
