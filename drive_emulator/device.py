@@ -65,7 +65,7 @@ from protocol.cia402 import (Cia402State, ControlwordBit, StatuswordBit, next_st
 from protocol.cobid import (check_node_id, emcy_cobid, heartbeat_cobid, sdo_rx_cobid,
                             sdo_tx_cobid)
 from protocol.emcy import EmcyCode, ErrorRegister, build_emcy
-from protocol.errors import FrameError, NodeIdError, PdoError, SdoAbortCode, SdoAbortError
+from protocol.errors import FrameError, NodeIdError, SdoAbortCode, SdoAbortError
 from protocol.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from protocol.nmt import NmtCommand, NmtSlave, NmtState, build_heartbeat, parse_heartbeat
 from protocol.od import ObjectDictionary

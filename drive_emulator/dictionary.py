@@ -215,7 +215,8 @@ def _parameters(od: ObjectDictionary) -> None:
 def _engineering_unit(unit_raw: str) -> str:
     """'0.1 ms' -> 'ms' (the scale carries the 0.1)."""
     parts = unit_raw.split()
-    return parts[-1] if len(parts) == 2 else unit_raw
+    unit = parts[-1] if len(parts) == 2 else unit_raw
+    return "1/s" if unit == "/s" else unit
 
 
 def _test_run(od: ObjectDictionary) -> None:

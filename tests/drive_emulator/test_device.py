@@ -298,6 +298,34 @@ def test_any_frames_never_stop_the_device(robust_rig, frames):
     assert r.emulator.last_sdo_exception is None          # no hook failed unexpectedly
 
 
+# ------------------------------------------------------------------ dictionary
+# issue 3 parameter table: index -> (min, max, default, engineering unit per raw unit)
+ISSUE_TABLE = {
+    0x3003: (1, 20, 10, 1.0), 0x3004: (0, 10000, 100, 1.0),
+    0x3100: (10, 30000, 500, 0.1), 0x3105: (10, 30000, 300, 0.1),
+    0x3101: (10, 32767, 750, 0.1), 0x3106: (10, 32767, 500, 0.1),
+    0x3102: (10, 10000, 500, 0.1), 0x3107: (10, 10000, 500, 0.1),
+    0x3104: (0, 2500, 50, 0.01), 0x3109: (0, 2500, 50, 0.01),
+    0x3110: (0, 1000, 300, 0.1), 0x3112: (0, 1000, 0, 0.1),
+    0x3115: (0, 1, 1, 1.0), 0x3222: (0, 10000, 0, 0.1),
+}
+
+
+def test_parameter_objects_follow_the_issue_table():
+    od = build_dictionary(1)
+    for index, (lo, hi, default, scale) in ISSUE_TABLE.items():
+        e = od.entry((index, 0))
+        assert (e.data_type, e.access.value) == (DataType.UNSIGNED16, "rw"), hex(index)
+        assert (e.min, e.max, e.default) == (lo, hi, default), hex(index)
+        assert e.scale == pytest.approx(scale), hex(index)
+    assert [s.subindex for s in od.subentries(0x3FFF)] == [0, 1, 2, 3, 4]
+    assert od.entry((0x3FFF, 4)).access.value == "ro"
+    assert [s.subindex for s in od.subentries(0x2F10)] == [0, 1, 2, 3, 4, 5, 6]
+    assert od.entry((0x2F10, 2)).data_type is DataType.DOMAIN
+    assert (od.entry((0x2F10, 5)).min, od.entry((0x2F10, 5)).max) == (1, 200)
+    assert od.entry((0x6060, 0)).data_type is DataType.INTEGER8
+
+
 # ------------------------------------------------------------------ EDS
 def test_eds_of_the_dictionary_imports_into_canopen_with_units_and_default_mapping(tmp_path):
     path = tmp_path / "drive.eds"
