@@ -2,9 +2,11 @@
 
 One parameter at a time in the seed's order, Kp, then Kd, then Kaff, each minimised over its
 range by Fibonacci search of the eq. 18 cost (``simulate.tracking_cost``), the other
-two held at their latest values (the first pass starts from the lower ends of the ranges).
-``passes`` repeats the sequence; the seed does one pass, this plant needs two (the best Kp with
-Kd at its lower bound is far from the best Kp once Kd is tuned).
+two held at their latest values. The first search starts from the midpoints of the ranges
+(``start="mid"``): from the lower ends (``start="low"``) the coordinate search stops at a corner
+of the stability boundary far from the best admissible set (measured: 7x the cost).
+``passes`` repeats the sequence; the seed does one pass, and with this plant a second pass
+changes nothing (measured), so the default is one.
 
 Ranges: the seed's ranges ([1, 30], [1, 60], [1, 60]) are in the NI PCI-7354's own units and do not
 carry over. By default Kp runs from 1 /s to the model's ultimate gain Ku and Kd from 0 to the
@@ -47,7 +49,7 @@ class TuneConfig:
     kp_steps: int = 200            # Kp tolerance = range width / kp_steps
     kd_steps: int = 150
     kaff_tol_s: float = 0.0005
-    passes: int = 2
+    passes: int = 1
     gain_margin: float = 1.25
     check_unloaded: bool = True
     start: str = "mid"             # "low": start from the lower ends of the ranges; "mid": midpoints
