@@ -88,3 +88,21 @@ def test_sdo_client_and_server_over_virtual_bus_segmented_round_trip():
     finally:
         dev.close()
         master.close()
+
+
+def test_remote_error_and_29_bit_frames_are_not_dispatched():
+    channel = f"port-{uuid.uuid4().hex}"
+    raw = can.Bus(interface="virtual", channel=channel)
+    port = CanPort(can.Bus(interface="virtual", channel=channel), owns_bus=True)
+    try:
+        got = queue.Queue()
+        port.subscribe(None, lambda cid, d, t: got.put((cid, d)))
+        raw.send(can.Message(arbitration_id=0x123, is_remote_frame=True, is_extended_id=False))
+        raw.send(can.Message(arbitration_id=0x123, is_error_frame=True, is_extended_id=False))
+        raw.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=True))
+        raw.send(can.Message(arbitration_id=0x124, data=b"\x02", is_extended_id=False))
+        assert got.get(timeout=2) == (0x124, b"\x02")   # frames arrive in order: the 3 before were dropped
+        assert got.empty()
+    finally:
+        port.close()
+        raw.shutdown()
