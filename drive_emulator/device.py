@@ -931,6 +931,14 @@ class DriveEmulator:
     def _install_hooks(self) -> None:  # noqa: C901 - one table of wiring
         od, axis = self.dictionary, self.axis
 
+        def on_write(key, fn) -> None:
+            """Hooks run under the device lock: a write from another thread than the device
+            loop (a test, a second SDO server) never interleaves with a cycle."""
+            def locked(value, fn=fn) -> None:
+                with self._lock:
+                    fn(value)
+            od.on_write(key, locked)
+
         def clamp(value: float, lo: int, hi: int) -> int:
             if value != value:          # NaN
                 return 0
@@ -958,14 +966,14 @@ class DriveEmulator:
             od.on_read(key, fn)
 
         for index in PARAM_INDICES:
-            od.on_write(index, lambda v, i=index: self._on_param_write(i, v))
-        od.on_write((STAGING_INDEX, 1), self._on_stage_mode)
-        od.on_write((STAGING_INDEX, 2), self._on_commit)
-        od.on_write((STAGING_INDEX, 3), self._discard)
-        od.on_write((SAVE_INDEX, 1), self._on_save)
-        od.on_write((LOAD_INDEX, 1), self._on_load)
-        od.on_write((LOG_INDEX, 1), self._on_log_read_seq)
-        od.on_write((LOG_INDEX, 6), self._on_log_period)
+            on_write(index, lambda v, i=index: self._on_param_write(i, v))
+        on_write((STAGING_INDEX, 1), self._on_stage_mode)
+        on_write((STAGING_INDEX, 2), self._on_commit)
+        on_write((STAGING_INDEX, 3), self._discard)
+        on_write((SAVE_INDEX, 1), self._on_save)
+        on_write((LOAD_INDEX, 1), self._on_load)
+        on_write((LOG_INDEX, 1), self._on_log_read_seq)
+        on_write((LOG_INDEX, 6), self._on_log_period)
 
         def cycle_period(value: int) -> None:
             steps = value / self._servo_period_us
@@ -973,8 +981,8 @@ class DriveEmulator:
                 raise SdoAbortError(SdoAbortCode.VALUE_RANGE, 0x1006, 0,
                                     f"must be a positive multiple of the servo period "
                                     f"({self._servo_period_us:g} us)")
-        od.on_write(0x1006, cycle_period)
-        od.on_write(0x1017, lambda v: self._hb.set_period(v))
+        on_write(0x1006, cycle_period)
+        on_write(0x1017, lambda v: self._hb.set_period(v))
         for sub in range(1, 5):
             def consumer(value: int, sub=sub) -> None:
                 entries = [od.get((0x1016, s)) for s in range(1, 5)]
@@ -983,9 +991,9 @@ class DriveEmulator:
                     self._hb_consumer.configure(entries)
                 except SdoAbortError as exc:     # name the sub-index that was written
                     raise SdoAbortError(exc.code, 0x1016, sub, exc.detail) from None
-            od.on_write((0x1016, sub), consumer)
+            on_write((0x1016, sub), consumer)
 
-        od.on_write(0x6040, self._on_controlword)
+        on_write(0x6040, self._on_controlword)
 
         def mode(value: int) -> None:
             if value != 0 and value not in SUPPORTED_MODES:
@@ -996,28 +1004,28 @@ class DriveEmulator:
             elif value == TEST_RUN_MODE and self._state is State.OPERATION_ENABLED and (
                     not axis.program_running or self._test_run_config() != self._running_cfg):
                 self._apply_mode(value)      # -1 again: (re)start the program of 0x2E00
-        od.on_write(0x6060, mode)
+        on_write(0x6060, mode)
 
         def target_position(value: int) -> None:
             if self._state is State.OPERATION_ENABLED and self._mode == MODE_CSP:
                 axis.set_position_target(value / 1000.0)
-        od.on_write(0x607A, target_position)
+        on_write(0x607A, target_position)
 
         def target_velocity(value: int) -> None:
             if self._state is State.OPERATION_ENABLED and self._mode in (MODE_PV, MODE_CSV) \
                     and not self._halted:
                 axis.set_velocity_target(value / 1000.0)
-        od.on_write(0x60FF, target_velocity)
+        on_write(0x60FF, target_velocity)
 
         def target_torque(value: int) -> None:
             if self._state is State.OPERATION_ENABLED and self._mode == MODE_CST:
                 axis.set_torque_target(value / 10.0)
-        od.on_write(0x6071, target_torque)
+        on_write(0x6071, target_torque)
 
         def profile_accel(value: int) -> None:
             if self._state is State.OPERATION_ENABLED and self._mode == MODE_PV:
                 axis.velocity_accel_mm_s2 = value / 1000.0
-        od.on_write(0x6083, profile_accel)
+        on_write(0x6083, profile_accel)
 
         def following(window_um: int | None = None, timeout_ms: int | None = None) -> None:
             window_um = od.get(0x6065) if window_um is None else window_um
@@ -1026,5 +1034,5 @@ class DriveEmulator:
                     self._mode in (MODE_PP, MODE_CSP, TEST_RUN_MODE, 0):
                 axis.set_following_error_window(
                     math.inf if window_um == _FOLLOWING_OFF else window_um / 1000.0, timeout_ms)
-        od.on_write(0x6065, lambda v: following(window_um=v))
-        od.on_write(0x6066, lambda v: following(timeout_ms=v))
+        on_write(0x6065, lambda v: following(window_um=v))
+        on_write(0x6066, lambda v: following(timeout_ms=v))

@@ -196,6 +196,26 @@ def test_master_heartbeat_loss_sends_emcy_0x8130_and_faults(rig):
     assert r.sdo.read(0x603F, 0, U16) == 0x8130
 
 
+def test_two_drives_on_one_bus_answer_only_their_own_node_id():
+    channel = "device-two-drives"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    drives = [DriveEmulator(buses[0], node_id=2).start(), DriveEmulator(buses[1], node_id=3).start()]
+    port = CanPort(buses[2])
+    try:
+        serials = [SdoClient(port, n, timeout=1.0).read(0x1018, 4, U32) for n in (2, 3)]
+        assert serials == [2, 3]                          # serial number = node id
+        SdoClient(port, 3, timeout=1.0).write(0x3100, 0, 800, U16)
+        assert SdoClient(port, 2, timeout=1.0).read(0x3100, 0, U16) == 500
+        port.send(0x000, bytes([0x01, 0]))                # NMT start to all
+        assert wait_for(lambda: all(d.nmt_state == 0x05 for d in drives))
+    finally:
+        for d in drives:
+            d.stop()
+        port.close()
+        for b in buses:
+            b.shutdown()
+
+
 def test_duplicate_consumer_entry_aborts_0x06040043(rig):
     r = rig()
     r.sdo.write(0x1016, 1, 0x21 << 16 | 100, U32)
