@@ -199,7 +199,8 @@ def test_master_heartbeat_loss_sends_emcy_0x8130_and_faults(rig):
 def test_two_drives_on_one_bus_answer_only_their_own_node_id():
     channel = "device-two-drives"
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
-    drives = [DriveEmulator(buses[0], node_id=2).start(), DriveEmulator(buses[1], node_id=3).start()]
+    drives = [DriveEmulator(buses[0], node_id=2).start(),
+              DriveEmulator(buses[1], node_id=3).start()]
     port = CanPort(buses[2])
     try:
         serials = [SdoClient(port, n, timeout=1.0).read(0x1018, 4, U32) for n in (2, 3)]
@@ -300,7 +301,8 @@ def robust_rig():
     r.close()
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(frames=_FRAMES)
 def test_any_frames_never_stop_the_device(robust_rig, frames):
     r = robust_rig
