@@ -99,3 +99,16 @@ def test_sine_generator_matches_analytic_steady_state_response_sample_by_sample(
     expected = 2.0 * abs(h) * np.sin(2 * math.pi * f * t_abs + np.angle(h))
     np.testing.assert_allclose(y, expected, atol=1e-6)
     np.testing.assert_allclose(u, 2.0 * np.sin(2 * math.pi * f * t_abs), atol=1e-9)
+
+
+def test_step_ramp_is_exact_for_a_ramp_command():
+    coarse = ZhaoDrive(rate_hz=1000.0, noise_radps=0.0)
+    fine = ZhaoDrive(rate_hz=200_000.0, noise_radps=0.0)
+    slope = 500.0                                   # rad/s per s
+    for k in range(1, 21):
+        coarse.step_ramp(slope * k / 1000.0)
+    # second method: 200 held steps per coarse step, each at the ramp's midpoint value
+    for j in range(20 * 200):
+        fine.step(slope * (j + 0.5) / 200_000.0)
+    assert coarse.velocity_radps == pytest.approx(fine.velocity_radps, rel=1e-6)
+    assert coarse.position_rad == pytest.approx(fine.position_rad, rel=1e-6)
