@@ -457,7 +457,7 @@ class ServoAxis:
 
     def _inner(self, n: int) -> int:  # noqa: C901 - one hot loop on purpose (speed)
         """Run up to n cycles with all state in locals; stops early when a setter was called."""
-        (a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33,
+        (_a00, a01, a02, a03, _a10, a11, a12, a13, _a20, a21, a22, a23, _a30, a31, a32, a33,
          b00, b01, b10, b11, b20, b21, b30, b31) = self._c
         dt = self.servo_dt_s
         inv_dt = 1.0 / dt
