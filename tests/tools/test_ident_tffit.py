@@ -1,5 +1,7 @@
 """Transfer-function fit and identifiable groups, on exact data and on the noisy zhao drive."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -91,3 +93,21 @@ def test_identification_noise_free_zhao_recovers_coefficients_to_1e6():
     num, den = transfer_function(drive.params)
     assert fit.num == pytest.approx(num / den[0], rel=1e-6)
     assert fit.den == pytest.approx(den / den[0], rel=1e-6)
+
+
+def test_physical_values_overdetermined_reports_small_consistency_residuals(noisy_identification):
+    drive, _, fit = noisy_identification
+    p = drive.params
+    g = groups(fit, p.speed_gain_kpv, p.speed_integral_kiv, p.command_v_per_radps)
+    sheet = Datasheet(current_gain_kpi=60.0, torque_constant_nm_per_a=1.58,
+                      current_feedback_v_per_a=1.0, stator_resistance_ohm=16.0,
+                      back_emf_v_s_per_rad=1.315, rotor_inertia_kgm2=1e-3,
+                      speed_feedback_v_s_per_rad=0.106)
+    pv = physical_values(g, sheet, p.command_v_per_radps)
+    assert pv.solved == ("stator_inductance_h",)
+    assert {name for name, _ in pv.consistency} == {"alpha", "emf", "elec"}
+    assert all(r < 0.05 for _, r in pv.consistency)
+    # a wrong datasheet value shows up as a large residual
+    bad = physical_values(g, dataclasses.replace(sheet, stator_resistance_ohm=60.0),
+                          p.command_v_per_radps)
+    assert dict(bad.consistency)["elec"] > 0.3
