@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -113,8 +114,7 @@ def test_default_ramps_give_enough_samples_and_cmd_trq_above_friction(default_lo
 
 @pytest.mark.parametrize("setting, truth", [(90.0, 1.0), (50.0, 1.9 / 1.5)])
 def test_paper_eq5_on_the_log_estimates_true_over_assumed_inertia(best_set, setting, truth):
-    params = DriveParams(**{**{f: getattr(best_set, f) for f in best_set.__slots__},
-                            "inertia_ratio_pct": setting})
+    params = dataclasses.replace(best_set, inertia_ratio_pct=setting)
     recs = run_log(params, 1)
     act_vel = recs["act_vel"].astype(float)
     acc = np.diff(act_vel) / 0.1
