@@ -287,7 +287,8 @@ def _coerce(where: str, default: Any, value: Any) -> Any:
 
 def _check(where: str, ok: bool, rule: str, got: Any) -> None:
     if not ok:
-        raise PlantError(f"{where}: {rule} (got {got!r})")
+        shown = f"{got:g}" if isinstance(got, float) else repr(got)
+        raise PlantError(f"{where}: {rule} (got {shown})")
 
 
 def _validate(p: Plant) -> None:

@@ -53,7 +53,7 @@ def test_integer_given_for_float_key_is_accepted_as_float():
 
 
 @pytest.mark.parametrize("data, message", [
-    ({"load": {"inertia_ratio_pct": -5}}, "load.inertia_ratio_pct: must be >= 0 (got -5.0)"),
+    ({"load": {"inertia_ratio_pct": -5}}, "load.inertia_ratio_pct: must be >= 0 (got -5)"),
     ({"load": {"resonanc_hz": 100.0}}, "load.resonanc_hz: unknown key"),
     ({"lode": {}}, "lode: unknown section"),
     ({"load": {"damping_ratio": "low"}}, "load.damping_ratio: must be a number"),
