@@ -17,8 +17,9 @@
 #   SERVOTUNE_VCAN_ACCEL   tcg (default) | kvm | auto. KVM hung at boot on this machine kind
 #                          (no output after "Probing EDD", with microvm and with q35), so the
 #                          default is software emulation. auto boots a 30 s KVM probe and uses
-#                          KVM only if the probe reached its command; kvm falls back to tcg when
-#                          the KVM run never reached the tests.
+#                          KVM only if the probe reached its command. With kvm or after a
+#                          good probe, a KVM run that ends without reaching the tests is run
+#                          again with tcg (one that hangs runs into the timeout instead).
 #   SERVOTUNE_VM_TIMEOUT_S bound on one VM run (default 900 s).
 #   SERVOTUNE_VNG_VENV     where virtme-ng is installed (default .ci/vcan/.venv-vng).
 #   SERVOTUNE_VCAN_PYTEST_ARGS extra pytest arguments for the run inside the VM, split on
