@@ -34,6 +34,8 @@ class TunerConfig:
     high_acc_percentile: float = 80.0   # A_high: |a| above this percentile of |a|
     min_cmd_trq_pct: float = 5.0        # A_high also needs |CmdTrq| >= this [% rated] (ours)
     min_high_count: int = 10            # fewer A_high samples -> TorqueFactor undefined (ours)
+    torque_factor_lag_samples: int = 0  # eq. 5 sums also over this many samples after each
+                                        # A_high sample (torque lagging a ramp); 0 = paper (ours)
     inertia_factor_min: float = 0.5     # eq. 6 lower bound
     inertia_factor_max: float = 1.5     # eq. 6 upper bound
     # --- asymmetry (section 4.3; the paper gives no numbers: ours) ---
@@ -103,6 +105,8 @@ class TunerConfig:
             raise bad("min_cmd_trq_pct", "must be >= 0 %")
         if self.min_high_count < 1:
             raise bad("min_high_count", "must be >= 1")
+        if not 0 <= self.torque_factor_lag_samples <= 5:
+            raise bad("torque_factor_lag_samples", "must be in 0..5 samples")
         if not 0.0 < self.inertia_factor_min <= 1.0 <= self.inertia_factor_max:
             raise bad("inertia_factor_min",
                       "need 0 < inertia_factor_min <= 1 <= inertia_factor_max")

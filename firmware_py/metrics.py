@@ -147,9 +147,14 @@ def window_metrics(cmd_vel, act_vel, cmd_pos, act_pos, cmd_trq, act_trq, dt: flo
         count = int(np.count_nonzero(high))
         torque_factor = math.nan
         if count >= config.min_high_count:
-            den = float(np.mean(np.abs(ct[1:][high])))
+            # The set whose torques are compared: A_high, widened by the samples that follow
+            # each member (torque_factor_lag_samples; 0 = eq. 5 as printed).
+            used = high.copy()
+            for k in range(1, config.torque_factor_lag_samples + 1):
+                used[k:] |= high[:-k]
+            den = float(np.mean(np.abs(ct[1:][used])))
             if den > 0.0:
-                torque_factor = float(np.mean(np.abs(at[1:][high]))) / den
+                torque_factor = float(np.mean(np.abs(at[1:][used]))) / den
         d = config.zcr_deadband
         states = np.where(e > d, 1, np.where(e < -d, -1, 0))
         held = states[states != 0]
@@ -206,6 +211,9 @@ class WindowEvaluator:
         self._sign = np.empty(m)
         self._mask = np.empty(m, dtype=bool)
         self._mask2 = np.empty(m, dtype=bool)
+        self._used = np.empty(m, dtype=bool)
+        lag = min(config.torque_factor_lag_samples, m - 1)
+        self._lag_views = tuple((self._used[k:], self._mask[:-k]) for k in range(1, lag + 1))
         self._bpos = np.empty(n, dtype=bool)
         self._bneg = np.empty(n, dtype=bool)
         self._state = np.empty(n, dtype=np.int8)
@@ -262,10 +270,14 @@ class WindowEvaluator:
             count = int(np.count_nonzero(mask))
             torque_factor = math.nan
             if count >= cfg.min_high_count:
-                den = float(np.add.reduce(self._tmp_m, where=mask))
+                used = self._used
+                np.copyto(used, mask)
+                for dst, src in self._lag_views:          # widen A_high by the lag samples
+                    np.logical_or(dst, src, out=dst)
+                den = float(np.add.reduce(self._tmp_m, where=used))
                 np.abs(self._at1, out=self._tmp_m2)
                 if den > 0.0:
-                    torque_factor = float(np.add.reduce(self._tmp_m2, where=mask)) / den
+                    torque_factor = float(np.add.reduce(self._tmp_m2, where=used)) / den
             # eq. 7: sign changes with hysteresis, by forward-filling the last non-zero state
             d = cfg.zcr_deadband
             state = self._state

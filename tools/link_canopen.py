@@ -67,6 +67,7 @@ class CanopenLink(DriveLink):
         consumer_timeout_ms: int = 1000,
         drive_consumer_ms: int = 1000,
         lockstep: bool = False,
+        block_upload: bool = True,
         trace: can.Listener | None = None,
     ) -> None:
         self.node_id = node_id
@@ -84,6 +85,7 @@ class CanopenLink(DriveLink):
         self._consumer_timeout_s = consumer_timeout_ms / 1000.0
         self._drive_consumer_ms = drive_consumer_ms
         self._lockstep = lockstep
+        self._block = block_upload
         self._cycle_s = 0.01
         self._last_drive_hb: float | None = None
         self._drive_state: int | None = None
@@ -244,7 +246,8 @@ class CanopenLink(DriveLink):
         lg = self.profile.log
         self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
         try:
-            data = self._sdo.upload(lg["index"], lg["records_subindex"])
+            data = (self._sdo.upload_block(lg["index"], lg["records_subindex"]) if self._block
+                    else self._sdo.upload(lg["index"], lg["records_subindex"]))
         except SdoTimeoutError:
             raise DriveLost(f"no answer from {self.description} (log upload timed out)") from None
         return decode_records(data)[:max_count]

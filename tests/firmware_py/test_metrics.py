@@ -101,6 +101,27 @@ def test_torque_factor_undefined_below_min_high_count():
     assert m.finite
 
 
+def test_torque_factor_lag_counts_the_sample_after_each_ramp_sample():
+    # Ten ramps of one 100 ms sample: |a| = 1000 mm/s^2 there (|CmdTrq| 10 %, ActTrq 8 %), and
+    # the motor's lagging torque lands in the next sample (CmdTrq 0, ActTrq 2 %), which eq. 5 as
+    # printed never sees (TF = 8/10). Counting one lag sample: (10 x 8 + 10 x 2) / (10 x 10) = 1.
+    a = np.zeros(60)
+    ct = np.zeros(60)
+    at = np.zeros(60)
+    for k, t in enumerate(range(2, 60, 6)):
+        sign = 1.0 if k % 2 == 0 else -1.0
+        a[t], ct[t], at[t], at[t + 1] = 1000.0 * sign, 10.0 * sign, 8.0 * sign, 2.0 * sign
+    v = np.concatenate([[0.0], np.cumsum(a * DT)])
+    ctf = np.concatenate([[0.0], ct])
+    atf = np.concatenate([[0.0], at])
+    plain = metrics(list(v), list(v), None, None, list(ctf), list(atf))
+    lagged = metrics(list(v), list(v), None, None, list(ctf), list(atf),
+                     config=TunerConfig(torque_factor_lag_samples=1))
+    assert plain.high_count == lagged.high_count == 10
+    assert plain.torque_factor == pytest.approx(0.8)
+    assert lagged.torque_factor == pytest.approx(1.0)
+
+
 def test_percentile_80_selects_top_fifth_with_decelerations():
     # |a| = 10, 20, ..., 100 (signs alternate); percentile80 of 10 values = 82 (linear
     # interpolation at index 7.2); samples above it: |a| = 90 and 100
@@ -187,14 +208,16 @@ def windows(draw):
         rows[r][t] = draw(st.sampled_from([math.nan, math.inf, -math.inf]))
     deadband = draw(st.sampled_from([0.0, 0.5, 10.0]))
     min_count = draw(st.integers(1, 5))
-    return np.array(rows, dtype=float), deadband, min_count
+    lag = draw(st.integers(0, 2))
+    return np.array(rows, dtype=float), deadband, min_count, lag
 
 
 @settings(max_examples=150, deadline=None)
 @given(windows())
 def test_evaluator_agrees_with_reference(w):
-    rows, deadband, min_count = w
-    cfg = TunerConfig(window_n=rows.shape[1], zcr_deadband=deadband, min_high_count=min_count)
+    rows, deadband, min_count, lag = w
+    cfg = TunerConfig(window_n=rows.shape[1], zcr_deadband=deadband, min_high_count=min_count,
+                      torque_factor_lag_samples=lag)
     ev = WindowEvaluator(cfg)
     ev.signals[:] = rows
     rec = MetricsRecord()

@@ -73,8 +73,7 @@ class _LogServer:
             msg = self.bus.recv(0.02)
             if msg is None or msg.arbitration_id != 0x600 + NODE:
                 continue
-            resp = self.server.handle(bytes(msg.data))
-            if resp is not None:
+            for resp in self.server.handle_all(bytes(msg.data)):
                 self.bus.send(can.Message(arbitration_id=0x580 + NODE, data=resp,
                                           is_extended_id=False))
 
@@ -84,7 +83,7 @@ class _LogServer:
         self.bus.shutdown()
 
 
-def _record_session(tmp_path: Path, suffix: str) -> Path:
+def _record_session(tmp_path: Path, suffix: str, block: bool = False) -> Path:
     channel = f"trace-{uuid.uuid4().hex}"
     server = _LogServer(channel)
     trace_path = tmp_path / f"trace{suffix}"
@@ -98,7 +97,7 @@ def _record_session(tmp_path: Path, suffix: str) -> Path:
         seq = 0
         while seq < N_RECORDS:
             client.write(0x2F10, 1, seq, DataType.UNSIGNED32)
-            data = client.upload(0x2F10, 2)
+            data = client.upload_block(0x2F10, 2, blksize=16) if block else client.upload(0x2F10, 2)
             assert len(data) % 40 == 0 and data
             seq += len(data) // 40
     finally:
@@ -109,9 +108,11 @@ def _record_session(tmp_path: Path, suffix: str) -> Path:
     return trace_path
 
 
-@pytest.fixture(params=[".log", ".blf"])
+@pytest.fixture(params=[(".log", False), (".blf", False), (".log", True)],
+                ids=["candump-segmented", "blf-segmented", "candump-block"])
 def trace_file(request, tmp_path) -> Path:
-    return _record_session(tmp_path, request.param)
+    suffix, block = request.param
+    return _record_session(tmp_path, suffix, block)
 
 
 def test_log_from_trace_recovers_every_record_exactly(trace_file):
