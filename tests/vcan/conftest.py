@@ -39,6 +39,9 @@ PROBE_ID = 0x7FF
 PROBE_DATA = b"ready"
 
 WAIT_S = 60.0          # bound for any single wait inside the slow VM
+# One `servotune` start in the guest took 20-27 s on a quiet machine and over 60 s at load 5:
+# the command line imports every subcommand module, over 9p.
+SERVOTUNE_START_S = 300.0
 STOP_GRACE_S = 5.0     # SIGTERM, then SIGKILL after this
 
 
