@@ -36,6 +36,8 @@ from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError
 from tools.link_canopen import state_name
 from tools.profile import DriveProfile, ParamMap
 
+_EMPTY_LOG = 0xFFFFFFFF  # newest/oldest seq of an empty log (0x2F10:03/04)
+
 _EXCEPTION_NAMES = {
     1: "illegal function", 2: "illegal data address", 3: "illegal data value",
     4: "server device failure", 6: "server busy", 0x0A: "gateway path unavailable",
@@ -229,13 +231,18 @@ class ModbusLink(DriveLink):
         self._write(self._max_per_read, count)
 
     def log_bounds(self) -> tuple[int, int]:
+        """(oldest, newest); an empty log (the drive shows 0xFFFFFFFF) gives (0, -1)."""
         regs = self._read_regs(Table.INPUT, self._newest.address, 4, "reading the log bounds")
         newest = (regs[0] << 16) | regs[1]
         oldest = (regs[2] << 16) | regs[3]
+        if _EMPTY_LOG in (newest, oldest):
+            return 0, -1
         return oldest, newest
 
     def newest_seq(self) -> int:
-        return self._read(self._newest)
+        """The newest record's sequence number, -1 while the log is empty."""
+        newest = self._read(self._newest)
+        return -1 if newest == _EMPTY_LOG else newest
 
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
         """Up to ``max_count`` records from ``from_seq``: one position write, then window reads

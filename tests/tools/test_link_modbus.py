@@ -83,6 +83,11 @@ def test_log_bounds_and_read_log_are_lossless_over_many_window_reads(drive):
     assert drive.link.read_log(23, 10).size == 0
 
 
+def test_log_bounds_of_an_empty_log_give_newest_below_oldest(drive):
+    oldest, newest = drive.link.log_bounds()
+    assert newest < oldest and newest + 1 == 0 and drive.link.newest_seq() == -1
+
+
 def test_read_log_stops_at_max_count(drive):
     drive.append_records(23)
     got = drive.link.read_log(0, 8)
