@@ -29,8 +29,10 @@ block's window equals ``preprocess`` applied to the raw samples since that resta
 Evaluation: when the window holds ``window_n`` samples and ``hop`` samples have arrived
 since the last evaluation (the first evaluation after ``window_n`` samples), the next cycle
 is an EVALUATE scan: the window is evaluated (its own sample is stored after the evaluation).
-Converged: ``hold_to_converge`` consecutive HOLD decisions; the run also ends (done, not
-converged) after ``max_windows`` evaluations.
+Converged: ``hold_to_converge`` consecutive HOLD decisions whose inertia has settled
+(``inertia_settle_tol``; always, when that is 0); the run also ends (done, not converged) after
+``max_windows`` evaluations. The block remembers the lowest stiffness level that oscillated in
+the run (for ``osc_level_ceiling``).
 """
 
 from __future__ import annotations
@@ -152,6 +154,7 @@ class AutoTuner:
         self._since_eval = 0
         self._rejects_in_row = 0
         self._holds = 0
+        self._ceiling = 0                 # lowest level that oscillated in this run; 0 = none
         self._finish_after_apply = False
         self._wait_cycles = 0
         self._timeout_cycles = config.apply_timeout_cycles
@@ -273,7 +276,10 @@ class AutoTuner:
         self._ring.take(self._roll, axis=1, out=self._eval.signals)
         self._eval.evaluate(self._mrec)
         rec = self._drec
-        decide_into(rec, self._mrec, self._params, self._cfg, self._table)
+        level = self._params.stiffness
+        decide_into(rec, self._mrec, self._params, self._cfg, self._table, self._ceiling)
+        if rec.regime == Regime.OSCILLATION and (self._ceiling == 0 or level < self._ceiling):
+            self._ceiling = level
         out = self.out
         out.windows_evaluated += 1
         out.decision_record = rec
@@ -282,7 +288,7 @@ class AutoTuner:
         if rec.regime == Regime.ERROR:
             self._fail(rec.error_id)
             return
-        if rec.regime == Regime.HOLD:
+        if rec.regime == Regime.HOLD and rec.inertia_settled:
             self._holds += 1
         else:
             self._holds = 0
@@ -320,6 +326,7 @@ class AutoTuner:
         out.converged = False
         self._error_id = TunerError.NONE
         self._holds = 0
+        self._ceiling = 0
         self._rejects_in_row = 0
         self._restart_collection()
         self._state = TunerState.COLLECT

@@ -36,8 +36,35 @@ class TunerConfig:
     min_high_count: int = 10            # fewer A_high samples -> TorqueFactor undefined (ours)
     torque_factor_lag_samples: int = 0  # eq. 5 sums also over this many samples after each
                                         # A_high sample (torque lagging a ramp); 0 = paper (ours)
+    torque_factor_friction: bool = False  # eq. 5 compares |ActTrq - F sign(CmdVel)| with
+                                        # |CmdTrq|, F = the window's plateau friction torque
+                                        # (so lag samples add no friction); False = paper (ours)
     inertia_factor_min: float = 0.5     # eq. 6 lower bound
     inertia_factor_max: float = 1.5     # eq. 6 upper bound
+    # --- calibration rules (ours; every default reproduces the paper's method) ---
+    inertia_settle_tol: float = 0.0     # |inertia factor - 1| above this: the inertia is still
+                                        # moving; such a window is no hold for convergence, and
+                                        # an undefined factor is not settled; 0 = off (paper)
+    inertia_first: bool = False         # while the inertia moves (inertia_settle_tol), a
+                                        # tracking window keeps the stiffness (vendors estimate
+                                        # inertia before raising rigidity); False = paper
+    osc_inertia_update: bool = True     # False: no eq. 5/6 or asymmetry update in an oscillation
+                                        # window (its torques are not a ramp's); True = paper
+    severe_mae_vel_mm_s: float = 0.0    # [mm/s] MAE_vel above this is oscillation whatever the
+                                        # ZCR (100 ms samples alias a violent resonance swing),
+                                        # without inertia update; 0 = off (paper)
+    inertia_keeps_torque_gain: bool = False  # True: when the inertia setting moves by f, R
+                                        # goes to the highest table level whose SpdGain x
+                                        # (1 + J/100) does not exceed the old one (down when J
+                                        # rises; up, outside oscillation, when J falls); False =
+                                        # paper
+    torque_gain_level_slack: float = 0.0  # [levels] when the inertia falls,
+                                        # inertia_keeps_torque_gain adds this to the fractional
+                                        # level before rounding down (0 = floor); a rising
+                                        # inertia always rounds down
+    osc_level_ceiling: bool = False     # True: tracking never raises R to a level that has
+                                        # oscillated earlier in the run (no ping-pong); False =
+                                        # paper
     # --- asymmetry (section 4.3; the paper gives no numbers: ours) ---
     asym_cmd_frac: float = 0.5          # "CmdVel stays high": |CmdVel| >= this x peak |CmdVel|
     asym_threshold: float = 0.05        # sag (fraction of peak |CmdVel| in one sample) to react on
@@ -112,10 +139,13 @@ class TunerConfig:
                       "need 0 < inertia_factor_min <= 1 <= inertia_factor_max")
         if not 0.0 < self.asym_cmd_frac <= 1.0:
             raise bad("asym_cmd_frac", "must be in (0, 1]")
+        if not 0.0 <= self.torque_gain_level_slack < 1.0:
+            raise bad("torque_gain_level_slack", "must be in [0, 1) levels")
         for name in ("asym_threshold", "asym_gain", "asym_max_boost", "zcr_deadband",
                      "osc_g_slope", "osc_i_slope", "trk_g_slope", "trk_i_slope",
                      "mae_vel_threshold", "mae_pos_threshold", "sigma_trq_limit_pct",
-                     "acc_limit_mm_s2", "trq_filt_step_ms", "pos_cmd_filter_step_ms"):
+                     "acc_limit_mm_s2", "trq_filt_step_ms", "pos_cmd_filter_step_ms",
+                     "inertia_settle_tol", "severe_mae_vel_mm_s"):
             if getattr(self, name) < 0.0:
                 raise bad(name, "must be >= 0")
         if not 0.0 <= self.zcr_threshold < 1.0:
@@ -135,6 +165,11 @@ class TunerConfig:
             raise bad("strategy", f"must be one of {', '.join(STRATEGIES)}")
         if self.spd_int2_ratio <= 0.0:
             raise bad("spd_int2_ratio", "must be > 0")
+        for name in ("inertia_first", "osc_inertia_update", "osc_level_ceiling",
+                     "torque_factor_friction",
+                     "inertia_keeps_torque_gain"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "must be true or false")
         if not isinstance(self.limits, ParamLimits):
             raise bad("limits", "must be a ParamLimits")
         if self.hold_to_converge < 1:

@@ -77,6 +77,11 @@ RULE_IDS = (
     "s36_trq_filter_cap",  # 14
     "eq14_acc_limit",      # 15
     "s36_clamp",           # 16
+    "c_severe",            # 17
+    "c_osc_no_inertia",    # 18
+    "c_inertia_first",     # 19
+    "c_level_ceiling",     # 20
+    "c_torque_gain",       # 21
 )
 RULE_TEXT = {
     "s36_nonfinite": "the window held a NaN or an infinity: hold, nothing changed",
@@ -96,13 +101,21 @@ RULE_TEXT = {
     "s36_trq_filter_cap": "torque filter held at the table value + 2 steps",
     "eq14_acc_limit": "peak acceleration above limit: position command filter one step up (eq. 14)",
     "s36_clamp": "a parameter was clamped to the drive's limits",
+    "c_severe": "MAE_vel above the severe limit: oscillation whatever the ZCR, inertia kept",
+    "c_osc_no_inertia": "oscillation window: its torques do not measure the inertia, inertia kept",
+    "c_inertia_first": "inertia still moving: stiffness kept until it settles (tracking deferred)",
+    "c_level_ceiling": "stiffness held below the lowest level that oscillated in this run",
+    "c_torque_gain": "inertia raised: velocity gain lowered so the loop's torque gain does not rise",
 }
 _BIT = {name: 1 << k for k, name in enumerate(RULE_IDS)}
 B_NONFINITE, B_INERTIA, B_UNDEFINED, B_ASYM = 1, 2, 4, 8
 B_OSC, B_TRACK, B_LEVEL_SAT, B_TABLE = 16, 32, 64, 128
 B_PROP, B_ENVELOPE, B_GAIN2, B_SPDINT2 = 256, 512, 1024, 2048
 B_TRQ_OSC, B_SIGMA, B_TRQ_CAP, B_ACC, B_CLAMP = 4096, 8192, 16384, 32768, 65536
+B_SEVERE, B_OSC_NO_J, B_J_FIRST, B_CEILING = 1 << 17, 1 << 18, 1 << 19, 1 << 20
+B_TRQ_GAIN = 1 << 21
 assert _BIT["s36_clamp"] == B_CLAMP and _BIT["s43_trq_filter_osc"] == B_TRQ_OSC
+assert _BIT["c_level_ceiling"] == B_CEILING
 
 
 def rules_of_mask(mask: int) -> tuple[str, ...]:
@@ -123,6 +136,8 @@ class Decision:
     params_before: TunerParams
     params_after: TunerParams
     metrics: WindowMetrics | None = None
+    inertia_settled: bool = True
+
 
     @property
     def changed(self) -> bool:
@@ -154,7 +169,7 @@ class DecisionRecord:
     """Mutable, preallocated twin of Decision that ``decide_into`` writes (cycle-safe)."""
 
     __slots__ = ("regime", "g_factor", "i_factor", "inertia_factor", "rules_mask", "error_id",
-                 "params_before", "params_after", "seq")
+                 "params_before", "params_after", "seq", "inertia_settled")
 
     def __init__(self) -> None:
         self.regime = Regime.HOLD
@@ -166,6 +181,7 @@ class DecisionRecord:
         self.params_before = TunerParams()
         self.params_after = TunerParams()
         self.seq = 0                 # incremented by every decide_into
+        self.inertia_settled = True  # the window's inertia factor within inertia_settle_tol
 
     def changed(self) -> bool:
         return not self.params_after.equals(self.params_before)
@@ -174,7 +190,8 @@ class DecisionRecord:
         """A frozen Decision with copies of the parameter sets (allocates; outside the cycle)."""
         return Decision(Regime(self.regime), self.g_factor, self.i_factor, self.inertia_factor,
                         rules_of_mask(self.rules_mask), TunerError(self.error_id),
-                        self.params_before.copy(), self.params_after.copy(), metrics)
+                        self.params_before.copy(), self.params_after.copy(), metrics,
+                        self.inertia_settled)
 
 
 def _clamp(lo: float, x: float, hi: float) -> float:
@@ -182,9 +199,11 @@ def _clamp(lo: float, x: float, hi: float) -> float:
 
 
 def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
-                table: StiffnessTable) -> None:
+                table: StiffnessTable, level_ceiling: int = 0) -> None:
     """Apply the rules (module docstring) to metrics ``m`` (a WindowMetrics or a
-    MetricsRecord) and parameters ``p``; write the outcome into ``rec``. Allocates nothing."""
+    MetricsRecord) and parameters ``p``; write the outcome into ``rec``. Allocates nothing.
+    ``level_ceiling`` (0 = none) is the lowest level that oscillated earlier in the run; with
+    ``cfg.osc_level_ceiling`` tracking never raises R to it or above."""
     rec.seq += 1
     before = rec.params_before
     out = rec.params_after
@@ -194,6 +213,7 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
     rec.g_factor = 1.0
     rec.i_factor = 1.0
     rec.inertia_factor = 1.0
+    rec.inertia_settled = True
     if not m.finite:
         rec.regime = Regime.ERROR
         rec.rules_mask = B_NONFINITE
@@ -201,36 +221,51 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
         return
     lim = cfg.limits
     mask = 0
-    # 1. inertia (eq. 6, section 4.3)
+    # 1. inertia (eq. 6, section 4.3); the calibration rules may veto the update
+    severe = cfg.severe_mae_vel_mm_s > 0.0 and m.mae_vel > cfg.severe_mae_vel_mm_s
+    oscillating = severe or m.zcr > cfg.zcr_threshold
     f = 1.0
     tf = m.torque_factor
-    if tf == tf:                                    # defined (not NaN)
-        f = _clamp(cfg.inertia_factor_min, tf, cfg.inertia_factor_max)
-        mask |= B_INERTIA
+    measured = False
+    if severe:
+        mask |= B_SEVERE
+    elif oscillating and not cfg.osc_inertia_update:
+        mask |= B_OSC_NO_J
     else:
-        mask |= B_UNDEFINED
-    if m.asymmetry > cfg.asym_threshold:
-        boost = (m.asymmetry - cfg.asym_threshold) * cfg.asym_gain
-        if boost > cfg.asym_max_boost:
-            boost = cfg.asym_max_boost
-        f = f * (1.0 + boost)
-        mask |= B_ASYM
-    f = _clamp(cfg.inertia_factor_min, f, cfg.inertia_factor_max)
+        if tf == tf:                                    # defined (not NaN)
+            f = _clamp(cfg.inertia_factor_min, tf, cfg.inertia_factor_max)
+            mask |= B_INERTIA
+            measured = True
+        else:
+            mask |= B_UNDEFINED
+        if m.asymmetry > cfg.asym_threshold:
+            boost = (m.asymmetry - cfg.asym_threshold) * cfg.asym_gain
+            if boost > cfg.asym_max_boost:
+                boost = cfg.asym_max_boost
+            f = f * (1.0 + boost)
+            mask |= B_ASYM
+        f = _clamp(cfg.inertia_factor_min, f, cfg.inertia_factor_max)
     rec.inertia_factor = f
     out.inertia_ratio_pct = p.inertia_ratio_pct * f
+    tol = cfg.inertia_settle_tol
+    settled = tol == 0.0 or (measured and abs(f - 1.0) <= tol)
+    rec.inertia_settled = settled
     # 2. regime (eqs. 7-8, 15-18)
     level = p.stiffness
     zcr = m.zcr
-    if zcr > cfg.zcr_threshold:
+    if oscillating:
         regime = Regime.OSCILLATION
-        g = 1.0 - (zcr - cfg.zcr_threshold) * cfg.osc_g_slope
+        # a severe window below the ZCR threshold takes the strongest eq. 15-16 factors
+        x = zcr - cfg.zcr_threshold if zcr > cfg.zcr_threshold else 1.0
+        g = 1.0 - x * cfg.osc_g_slope
         if g < cfg.osc_g_min:
             g = cfg.osc_g_min
-        i = 1.0 + (zcr - cfg.zcr_threshold) * cfg.osc_i_slope
+        i = 1.0 + x * cfg.osc_i_slope
         if i > cfg.osc_i_max:
             i = cfg.osc_i_max
         new_level = level - cfg.osc_level_step
-        mask |= B_OSC
+        if zcr > cfg.zcr_threshold:
+            mask |= B_OSC
     elif m.mae_vel > cfg.mae_vel_threshold or m.mae_pos > cfg.mae_pos_threshold:
         regime = Regime.TRACKING
         e = m.mae_pos - cfg.mae_pos_threshold
@@ -245,11 +280,43 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
             i = cfg.trk_i_min
         new_level = level + cfg.trk_level_step
         mask |= B_TRACK
+        if cfg.inertia_first and not settled:
+            g = 1.0
+            i = 1.0
+            new_level = level
+            mask |= B_J_FIRST
+        elif cfg.osc_level_ceiling and level_ceiling > 0 and new_level >= level_ceiling:
+            new_level = level_ceiling - 1 if level_ceiling - 1 > level else level
+            mask |= B_CEILING
+            if new_level == level:             # nothing left to raise: the best level found
+                regime = Regime.HOLD
+                g = 1.0
+                i = 1.0
     else:
         regime = Regime.HOLD
         g = 1.0
         i = 1.0
         new_level = level
+    if cfg.inertia_keeps_torque_gain and f != 1.0:
+        # the drive's velocity loop torque gain is 2 pi SpdGain J_motor (1 + ratio / 100):
+        # keep it where the last window measured it (above the resonance only J_motor answers,
+        # so a rising setting would raise the gain there; a falling one would lose bandwidth)
+        keep = (100.0 + p.inertia_ratio_pct) / (100.0 + p.inertia_ratio_pct * f)
+        slack = cfg.torque_gain_level_slack if f < 1.0 else 0.0   # never upwards when J rises
+        cap = int(math.floor(table.level_of_spd_gain(p.spd_gain1 * keep) + slack + 1e-9))
+        if f > 1.0 and cap < new_level:
+            new_level = cap
+            mask |= B_TRQ_GAIN
+            if keep < g:
+                g = keep
+        elif f < 1.0 and regime != Regime.OSCILLATION and cap > new_level:
+            if cfg.osc_level_ceiling and level_ceiling > 0 and cap >= level_ceiling:
+                cap = level_ceiling - 1
+            if cap > new_level:
+                new_level = cap
+                mask |= B_TRQ_GAIN
+                if keep > g:
+                    g = keep
     if new_level < lim.stiffness_min:
         new_level = lim.stiffness_min
         mask |= B_LEVEL_SAT
@@ -261,9 +328,10 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
     rec.i_factor = i
     out.stiffness = new_level
     clamped = False
-    # 3-4. gains 1 and 2
+    # 3-4. gains 1 and 2 (a deferred or capped tracking window keeping its level keeps them)
     trq_base = p.trq_filt1
-    if regime != Regime.HOLD:
+    if mask & B_TRQ_GAIN or (regime != Regime.HOLD and not (
+            regime == Regime.TRACKING and new_level == level and mask & B_J_FIRST)):
         if cfg.strategy == "table":
             pg1 = table.value(POS_GAIN, new_level)
             sg1 = table.value(SPD_GAIN, new_level)
@@ -345,7 +413,7 @@ _DEFAULT_TABLE: list[StiffnessTable] = []
 
 
 def decide(metrics: WindowMetrics, params: TunerParams, config: TunerConfig,
-           table: StiffnessTable | None = None) -> Decision:
+           table: StiffnessTable | None = None, level_ceiling: int = 0) -> Decision:
     """The decision for one window (reference entry point, allocates).
 
     ``params`` must be within ``config.limits`` (the gains 1 must be > 0); ``table`` defaults
@@ -357,5 +425,5 @@ def decide(metrics: WindowMetrics, params: TunerParams, config: TunerConfig,
             _DEFAULT_TABLE.append(StiffnessTable.load_default())
         table = _DEFAULT_TABLE[0]
     rec = DecisionRecord()
-    decide_into(rec, metrics, params, config, table)
+    decide_into(rec, metrics, params, config, table, level_ceiling)
     return rec.snapshot(metrics)

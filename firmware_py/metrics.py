@@ -123,6 +123,26 @@ def preprocess(x: np.ndarray, config: TunerConfig) -> np.ndarray:
     return z
 
 
+def plateau_friction(cmd_vel, cmd_trq, act_trq, config: TunerConfig) -> float:
+    """The window's friction torque F [% rated] for ``torque_factor_friction`` (reference).
+
+    Plateau samples t = 1..N-1: |CmdTrq_t| < min_cmd_trq_pct (no commanded acceleration),
+    |CmdVel_t| >= asym_cmd_frac x max |CmdVel| and CmdVel_t != 0. F = mean over them of
+    ActTrq_t sign(CmdVel_t), the torque the motor spends against friction at speed; 0 when no
+    sample qualifies.
+    """
+    cv = np.asarray(cmd_vel, dtype=np.float64)
+    ct = np.asarray(cmd_trq, dtype=np.float64)
+    at = np.asarray(act_trq, dtype=np.float64)
+    peak = float(np.max(np.abs(cv)))
+    s = np.sign(cv[1:])
+    plateau = ((np.abs(ct[1:]) < config.min_cmd_trq_pct)
+               & (np.abs(cv[1:]) >= config.asym_cmd_frac * peak) & (s != 0.0))
+    if not plateau.any():
+        return 0.0
+    return float(np.mean(at[1:][plateau] * s[plateau]))
+
+
 def window_metrics(cmd_vel, act_vel, cmd_pos, act_pos, cmd_trq, act_trq, dt: float,
                    config: TunerConfig) -> WindowMetrics:
     """The metrics of one window of already-preprocessed samples (reference, allocating).
@@ -152,9 +172,12 @@ def window_metrics(cmd_vel, act_vel, cmd_pos, act_pos, cmd_trq, act_trq, dt: flo
             used = high.copy()
             for k in range(1, config.torque_factor_lag_samples + 1):
                 used[k:] |= high[:-k]
+            act = at[1:]
+            if config.torque_factor_friction:
+                act = act - plateau_friction(cv, ct, at, config) * np.sign(cv[1:])
             den = float(np.mean(np.abs(ct[1:][used])))
             if den > 0.0:
-                torque_factor = float(np.mean(np.abs(at[1:][used]))) / den
+                torque_factor = float(np.mean(np.abs(act[used]))) / den
         d = config.zcr_deadband
         states = np.where(e > d, 1, np.where(e < -d, -1, 0))
         held = states[states != 0]
@@ -212,6 +235,8 @@ class WindowEvaluator:
         self._mask = np.empty(m, dtype=bool)
         self._mask2 = np.empty(m, dtype=bool)
         self._used = np.empty(m, dtype=bool)
+        self._plat = np.empty(m, dtype=bool)
+        self._tmp_m3 = np.empty(m)
         lag = min(config.torque_factor_lag_samples, m - 1)
         self._lag_views = tuple((self._used[k:], self._mask[:-k]) for k in range(1, lag + 1))
         self._bpos = np.empty(n, dtype=bool)
@@ -275,7 +300,11 @@ class WindowEvaluator:
                 for dst, src in self._lag_views:          # widen A_high by the lag samples
                     np.logical_or(dst, src, out=dst)
                 den = float(np.add.reduce(self._tmp_m, where=used))
-                np.abs(self._at1, out=self._tmp_m2)
+                if cfg.torque_factor_friction:
+                    self._friction_corrected(self._tmp_m2)
+                else:
+                    np.copyto(self._tmp_m2, self._at1)
+                np.abs(self._tmp_m2, out=self._tmp_m2)
                 if den > 0.0:
                     torque_factor = float(np.add.reduce(self._tmp_m2, where=used)) / den
             # eq. 7: sign changes with hysteresis, by forward-filling the last non-zero state
@@ -326,6 +355,28 @@ class WindowEvaluator:
         rec.max_abs_acc = max_abs_acc
         rec.asymmetry = asymmetry
         rec.finite = finite
+
+    def _friction_corrected(self, dst: np.ndarray) -> None:
+        """dst = ActTrq_t - F sign(CmdVel_t), t = 1..N-1 (``plateau_friction``); needs
+        ``_tmp_m`` = |CmdTrq_t| and leaves it alone."""
+        cfg = self._cfg
+        sg, plat, tmp = self._sign, self._plat, self._tmp_m3
+        np.abs(self.cv, out=self._tmp)
+        peak = float(self._tmp.max())
+        np.sign(self._cv1, out=sg)
+        np.abs(self._cv1, out=tmp)
+        np.greater_equal(tmp, cfg.asym_cmd_frac * peak, out=plat)
+        np.less(self._tmp_m, cfg.min_cmd_trq_pct, out=self._mask2)
+        np.logical_and(plat, self._mask2, out=plat)
+        np.not_equal(sg, 0.0, out=self._mask2)
+        np.logical_and(plat, self._mask2, out=plat)
+        k = int(np.count_nonzero(plat))
+        friction = 0.0
+        if k > 0:
+            np.multiply(self._at1, sg, out=tmp)
+            friction = float(np.add.reduce(tmp, where=plat)) / k
+        np.multiply(sg, friction, out=tmp)
+        np.subtract(self._at1, tmp, out=dst)
 
     def _percentile_sorted(self, srt: np.ndarray) -> float:
         """numpy's default ('linear') percentile of an already sorted array, same rounding."""
