@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/servotune --help
+	$(BIN)/servotune demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -35,6 +35,10 @@ _SW_STATES = (
 )
 
 
+def _seq(raw: int) -> int:
+    return -1 if raw == 0xFFFF_FFFF else int(raw)
+
+
 def state_name(statusword: int) -> str:
     for mask, value, name in _SW_STATES:
         if statusword & mask == value:
@@ -236,11 +240,8 @@ class CanopenLink(DriveLink):
         lg = self.profile.log
         oldest = self._read(lg["index"], lg["oldest_subindex"], DataType.UNSIGNED32)
         newest = self._read(lg["index"], lg["newest_subindex"], DataType.UNSIGNED32)
-        return int(oldest), int(newest)
-
-    def newest_seq(self) -> int:
-        lg = self.profile.log
-        return int(self._read(lg["index"], lg["newest_subindex"], DataType.UNSIGNED32))
+        # An empty log reports 0xFFFFFFFF (-1 as UNSIGNED32) for both.
+        return _seq(oldest), _seq(newest)
 
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
         lg = self.profile.log
