@@ -45,6 +45,36 @@ now() { date +%s.%N; }
 secs() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f", b - a }'; }
 
 # ---- inside the VM -------------------------------------------------------------------------
+# virtme-ng mounts the host's root over 9p without caching, so every file look-up is a trip to
+# the host: `import can` took 30-95 s. The host exports its root a second time (FAST_TAG, see
+# vm() below); mounted with cache=loose it took 7-10 s. The suite runs in a chroot of that
+# mount (read-only like the first) with the guest's /proc, /sys, /dev, /run and /tmp bound in.
+FAST_TAG="servotune_root"
+FAST_ROOT="/run/servotune-root"
+
+run_suite() {      # run_suite STATUS_DIR [PYTEST_ARGS...]; in the guest, as root
+    local status_dir="$1" rc=0 suite_t0
+    shift
+    mkdir -p /tmp/servotune-home
+    export SERVOTUNE_IN_VM=1 CI=true PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+        HOME=/tmp/servotune-home
+    cd "$ROOT"
+    suite_t0=$(now)
+    # The checkout is read-only in the guest: no cache folder. Hypothesis's pytest plugin is
+    # most of pytest's start-up time in the slow guest; @given works without it.
+    "$PY" -m pytest -m vcan tests/vcan -q -p no:cacheprovider -p no:hypothesispytest \
+        -rs --durations=10 "$@" || rc=$?
+    secs "$suite_t0" "$(now)" > "$status_dir/suite_s"
+    echo "$rc" > "$status_dir/pytest_rc"
+    return "$rc"
+}
+
+if [[ "${1:-}" == "--in-guest-chroot" ]]; then
+    shift
+    rc=0; run_suite "$@" || rc=$?
+    exit "$rc"
+fi
+
 if [[ "${1:-}" == "--in-guest" ]]; then
     status_dir="$2"     # pytest arguments follow it
     date +%s.%N > "$status_dir/guest_start"
@@ -52,17 +82,19 @@ if [[ "${1:-}" == "--in-guest" ]]; then
     ip link show vcan0 > /dev/null 2>&1 || ip link add dev vcan0 type vcan
     ip link set up vcan0
     ip -details link show vcan0 | sed 's/^/guest: /'
-    export SERVOTUNE_IN_VM=1 CI=true PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
-    cd "$ROOT"
-    suite_t0=$(now)
-    rc=0
-    # The checkout is read-only in the guest: no cache folder. Hypothesis's pytest plugin is
-    # most of pytest's start-up time in the slow guest; @given works without it.
-    "$PY" -m pytest -m vcan tests/vcan -q -p no:cacheprovider -p no:hypothesispytest \
-        -rs --durations=10 \
-        "${@:3}" || rc=$?
-    secs "$suite_t0" "$(now)" > "$status_dir/suite_s"
-    echo "$rc" > "$status_dir/pytest_rc"
+    mkdir -p "$FAST_ROOT"
+    if mount -t 9p -o ro,version=9p2000.L,trans=virtio,access=any,msize=524288,cache=loose \
+            "$FAST_TAG" "$FAST_ROOT" 2> /dev/null; then
+        for d in proc sys dev run tmp; do mount --rbind "/$d" "$FAST_ROOT/$d"; done
+        # The shared status folder exists on the host, so also under FAST_ROOT (read-only).
+        mount --bind "$status_dir" "$FAST_ROOT$status_dir"
+        echo "guest: files through the cached 9p share $FAST_TAG"
+        rc=0
+        chroot "$FAST_ROOT" /bin/bash "$SELF" --in-guest-chroot "${@:2}" || rc=$?
+        exit "$rc"
+    fi
+    echo "guest: no cached 9p share: files through virtme-ng's uncached root (slower)"
+    rc=0; run_suite "${@:2}" || rc=$?
     exit "$rc"
 fi
 
@@ -137,7 +169,9 @@ vm() {
     # is truncated then: a CI log redirected to a file would lose all that came before. Through
     # pipes the log stays whole; pipefail keeps vng's status.
     timeout --kill-after=30 "$VM_TIMEOUT_S" vng -r "$KERNEL" "${args[@]}" --cpus 2 \
-        --memory 2G --rwdir "$status_dir" --exec "$cmd" < /dev/null 2> >(cat >&2) | cat
+        --memory 2G --rwdir "$status_dir" \
+        --qemu-opts="-virtfs local,path=/,mount_tag=$FAST_TAG,security_model=none,readonly=on,multidevs=remap" \
+        --exec "$cmd" < /dev/null 2> >(cat >&2) | cat
 }
 
 kvm_boots() {
