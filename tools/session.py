@@ -353,7 +353,12 @@ class TuningSession:
             self._restore(target, "interrupted")
             self._finish_files(decisions_fh)
             link.disable()
-            self.progress(f"interrupted: {what} restored")
+            # What the drive holds now, read back from it (not what we think we wrote).
+            held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+            atomic_write_json(self.out / "params_after.json", {
+                "drive": link.description, "profile": self.profile.path, "interrupted": True,
+                "restored": what, "engineering": self._eng(held), "raw": held})
+            self.progress(f"interrupted: {what} restored on the drive")
             raise
         except _DriveFault as exc:
             status = "drive_fault"
