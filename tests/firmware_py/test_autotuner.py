@@ -308,3 +308,43 @@ def test_tuner_lowers_stiffness_until_a_fake_drive_stops_oscillating(table):
     assert fb.out.done and fb.out.converged and fb.out.windows_evaluated == 4
     assert fb.out.params.spd_gain1 == table.value(SPD_GAIN, 6) and drive_gain < 50.0
     assert fb.out.decision.regime == Regime.HOLD
+
+
+def test_unsettled_inertia_never_counts_as_hold_so_run_ends_unconverged(make_tuner):
+    # QUIET has no acceleration: the torque factor is undefined, so the inertia is not
+    # measured and no hold counts; the run ends at max_windows (3), done but not converged.
+    fb = make_tuner(window_n=20, inertia_settle_tol=0.05, max_windows=3)
+    run_cycles(fb, 61, execute=True, ack=True, **QUIET)
+    assert fb.out.windows_evaluated == 3
+    assert fb.out.done and not fb.out.converged
+    assert fb.out.decision.regime == Regime.HOLD and not fb.out.decision.inertia_settled
+
+
+def _ceiling_run(make_tuner, **cfg):
+    """Window 1 oscillates at R10 (-> R8); windows 2.. show a steady 8 mm/s tracking error."""
+    fb = make_tuner(window_n=20, max_windows=6, **cfg)
+    fb.inp.execute = True
+    levels = []
+    feed(fb, oscillating(21))
+    levels.append(fb.out.params.stiffness)
+    lagging = (100.0, 92.0, 0.0, 0.0, 10.0, 10.0)
+    for _ in range(200):
+        feed(fb, [lagging])
+        if fb.out.update_ready:
+            levels.append(fb.out.params.stiffness)
+        if fb.out.done:
+            break
+    return fb, levels
+
+
+def test_level_ceiling_remembers_oscillating_level_and_converges_below_it(make_tuner):
+    # R10 oscillated: tracking from R8 may go to 9 (< 10) only; then tracking is held (hold
+    # regime) twice: converged at R9.
+    fb, levels = _ceiling_run(make_tuner, osc_level_ceiling=True)
+    assert levels == [8, 9]
+    assert fb.out.done and fb.out.converged and fb.out.params.stiffness == 9
+
+
+def test_without_level_ceiling_tracking_returns_to_the_oscillating_level(make_tuner):
+    fb, levels = _ceiling_run(make_tuner)
+    assert levels[:3] == [8, 10, 12]

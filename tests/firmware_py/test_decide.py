@@ -278,3 +278,155 @@ def test_proportional_from_factory_set_reproduces_paper_table3_gains(table):
     assert a.spd_gain1 == pytest.approx(60.0)
     assert a.spd_int1 == pytest.approx(65.0)      # 50 x 1.3; the paper's Table 5 value
     assert a.spd_int2 == pytest.approx(1.5 * 65.0)
+
+
+# ---- calibration rules (ours; all off by default), hand-made table T: spd = 10 R, pos = 5 R --
+
+def test_severe_mae_vel_is_oscillation_without_inertia_update():
+    m = M(mae_vel=60.0, zcr=0.05, torque_factor=1.4, high_count=50)
+    d = D(m, cfg=TunerConfig(severe_mae_vel_mm_s=50.0))
+    assert d.regime == Regime.OSCILLATION
+    assert d.params_after.stiffness == 8
+    assert (d.params_after.pos_gain1, d.params_after.spd_gain1) == (40.0, 80.0)
+    assert d.params_after.inertia_ratio_pct == 100.0 and d.inertia_factor == 1.0
+    # below the ZCR threshold the strongest eq. 15-16 factors apply: g = 0.80, i = 1.30
+    assert (d.g_factor, d.i_factor) == (0.80, 1.30)
+    assert "c_severe" in d.rules_fired
+    assert "eq6_inertia" not in d.rules_fired and "eq7_oscillation" not in d.rules_fired
+    # the paper (rule off): a tracking window, inertia x 1.4
+    d = D(m)
+    assert d.regime == Regime.TRACKING and d.params_after.inertia_ratio_pct == pytest.approx(140.0)
+    # exactly at the limit is not severe
+    d = D(M(mae_vel=50.0, zcr=0.05), cfg=TunerConfig(severe_mae_vel_mm_s=50.0))
+    assert d.regime == Regime.TRACKING and "c_severe" not in d.rules_fired
+
+
+def test_oscillation_window_keeps_inertia_when_osc_inertia_update_is_off():
+    cfg = TunerConfig(osc_inertia_update=False)
+    d = D(M(zcr=0.3, torque_factor=1.4, high_count=50, asymmetry=0.2), cfg=cfg)
+    assert d.regime == Regime.OSCILLATION
+    assert d.params_after.inertia_ratio_pct == 100.0
+    assert "c_osc_no_inertia" in d.rules_fired and "s43_asymmetry" not in d.rules_fired
+    # paper: 1.4 x (1 + 0.2) = 1.68, clamped to 1.5
+    d = D(M(zcr=0.3, torque_factor=1.4, high_count=50, asymmetry=0.2))
+    assert d.params_after.inertia_ratio_pct == pytest.approx(150.0)
+    # a quiet window still updates the inertia
+    d = D(M(torque_factor=1.4, high_count=50), cfg=cfg)
+    assert d.params_after.inertia_ratio_pct == pytest.approx(140.0)
+
+
+@pytest.mark.parametrize("tf, settled", [(1.04, True), (0.96, True), (1.06, False),
+                                         (0.94, False), (math.nan, False)])
+def test_inertia_settled_within_tolerance_and_only_when_measured(tf, settled):
+    d = D(M(torque_factor=tf, high_count=50), cfg=TunerConfig(inertia_settle_tol=0.05))
+    assert d.inertia_settled is settled
+
+
+def test_inertia_settled_always_when_tolerance_is_off():
+    assert D(M(torque_factor=1.4, high_count=50)).inertia_settled
+    assert D(M()).inertia_settled
+
+
+def test_inertia_first_defers_tracking_while_inertia_moves():
+    cfg = TunerConfig(inertia_settle_tol=0.05, inertia_first=True)
+    d = D(M(mae_vel=8.0, torque_factor=1.3, high_count=50), cfg=cfg)
+    assert d.regime == Regime.TRACKING
+    assert d.params_after.stiffness == 10
+    assert (d.params_after.pos_gain1, d.params_after.spd_gain1) == (50.0, 75.0)
+    assert d.params_after.inertia_ratio_pct == pytest.approx(130.0)
+    assert (d.g_factor, d.i_factor) == (1.0, 1.0)
+    assert "c_inertia_first" in d.rules_fired
+    # settled inertia (|1.02 - 1| <= 0.05): tracking raises R to 12 (pos 5 x 12 = 60)
+    d = D(M(mae_vel=8.0, torque_factor=1.02, high_count=50), cfg=cfg)
+    assert d.params_after.stiffness == 12 and d.params_after.pos_gain1 == 60.0
+
+
+KV = TunerParams(spd_gain1=100.0)      # level 10 of T exactly (spd = 10 R)
+
+
+def test_rising_inertia_lowers_level_to_keep_torque_gain():
+    # J 100 -> 150: Kv x (1 + J/100) kept: 100 x 200 / 250 = 80 Hz = level 8
+    cfg = TunerConfig(inertia_keeps_torque_gain=True)
+    d = D(M(torque_factor=1.5, high_count=50), p=KV, cfg=cfg)
+    a = d.params_after
+    assert d.regime == Regime.HOLD
+    assert a.inertia_ratio_pct == pytest.approx(150.0)
+    assert a.stiffness == 8
+    assert (a.pos_gain1, a.spd_gain1, a.spd_int1) == (40.0, 80.0, 128.0)
+    assert d.g_factor == pytest.approx(0.8)
+    assert "c_torque_gain" in d.rules_fired
+    # J 100 -> 120: 100 x 200 / 220 = 90.9 Hz = level 9.09 -> 9; the slack never rounds up
+    # when the inertia rises (9.09 + 0.95 would give 10)
+    d = D(M(torque_factor=1.2, high_count=50), p=KV,
+          cfg=TunerConfig(inertia_keeps_torque_gain=True, torque_gain_level_slack=0.95))
+    assert d.params_after.stiffness == 9
+
+
+@pytest.mark.parametrize("slack, level", [(0.0, 13), (0.5, 13), (0.7, 14)])
+def test_falling_inertia_raises_level_to_keep_torque_gain(slack, level):
+    # J 100 -> 50: 100 x 200 / 150 = 133.3 Hz = level 13.33; floor(13.33 + slack)
+    cfg = TunerConfig(inertia_keeps_torque_gain=True, torque_gain_level_slack=slack)
+    d = D(M(torque_factor=0.5, high_count=50), p=KV, cfg=cfg)
+    assert d.params_after.inertia_ratio_pct == pytest.approx(50.0)
+    assert d.params_after.stiffness == level
+    assert d.params_after.spd_gain1 == 10.0 * level
+
+
+def test_falling_inertia_never_raises_level_in_an_oscillation_window():
+    cfg = TunerConfig(inertia_keeps_torque_gain=True)
+    d = D(M(zcr=0.3, torque_factor=0.5, high_count=50), p=KV, cfg=cfg)
+    assert d.regime == Regime.OSCILLATION and d.params_after.stiffness == 8
+
+
+def test_paper_keeps_level_when_inertia_moves():
+    d = D(M(torque_factor=1.5, high_count=50), p=KV)
+    assert d.params_after.stiffness == 10 and d.params_after.spd_gain1 == 100.0
+
+
+@pytest.mark.parametrize("ceiling, level, regime", [(0, 12, Regime.TRACKING),
+                                                    (13, 12, Regime.TRACKING),
+                                                    (12, 11, Regime.TRACKING),
+                                                    (11, 10, Regime.HOLD)])
+def test_level_ceiling_keeps_tracking_below_the_lowest_oscillating_level(ceiling, level, regime):
+    cfg = TunerConfig(osc_level_ceiling=True)
+    d = decide(M(mae_vel=8.0), TunerParams(), cfg, T, level_ceiling=ceiling)
+    assert d.params_after.stiffness == level and d.regime == regime
+    assert ("c_level_ceiling" in d.rules_fired) == (ceiling in (11, 12))
+    if regime == Regime.HOLD:
+        assert not d.changed
+
+
+def test_level_ceiling_off_is_the_paper():
+    d = decide(M(mae_vel=8.0), TunerParams(), CFG, T, level_ceiling=11)
+    assert d.params_after.stiffness == 12
+
+
+def test_level_ceiling_caps_the_torque_gain_raise():
+    cfg = TunerConfig(osc_level_ceiling=True, inertia_keeps_torque_gain=True)
+    d = decide(M(torque_factor=0.5, high_count=50), KV, cfg, T, level_ceiling=12)
+    assert d.params_after.stiffness == 11
+
+
+CALIBRATED = dict(inertia_settle_tol=0.05, inertia_first=True, osc_inertia_update=False,
+                  severe_mae_vel_mm_s=50.0, inertia_keeps_torque_gain=True,
+                  torque_gain_level_slack=0.5, osc_level_ceiling=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(case=cases(), ceiling=st.integers(0, 21))
+def test_property_calibration_rules_keep_outputs_within_limits(case, ceiling, table):
+    m, p, strategy = case
+    cfg = TunerConfig(strategy=strategy, **CALIBRATED)
+    d = decide(m, p, cfg, table, level_ceiling=ceiling)
+    a = d.params_after
+    assert cfg.limits.violations(a) == []
+    assert 1 <= a.stiffness <= 20
+    if p.inertia_ratio_pct > 1e-300 and a.inertia_ratio_pct < cfg.limits.inertia_ratio_pct_max:
+        ratio = a.inertia_ratio_pct / p.inertia_ratio_pct
+        assert 0.5 - 1e-12 <= ratio <= 1.5 + 1e-12
+    if d.regime == Regime.OSCILLATION or m.mae_vel > 50.0:
+        assert a.inertia_ratio_pct == p.inertia_ratio_pct
+    if d.regime == Regime.TRACKING and ceiling > 0 and a.stiffness > p.stiffness:
+        assert a.stiffness < ceiling
+    cap = table.value(TRQ_FILT, a.stiffness) + 2 * cfg.trq_filt_step_ms
+    assert a.trq_filt1 <= cap + 1e-12

@@ -122,6 +122,52 @@ def test_torque_factor_lag_counts_the_sample_after_each_ramp_sample():
     assert lagged.torque_factor == pytest.approx(1.0)
 
 
+def _friction_window():
+    """One 0 -> 100 mm/s ramp in sample 1 (|CmdTrq| 10 %), then a plateau at 100 mm/s.
+    ActTrq: 9 % in the ramp (8 inertia + 1 friction), 3 % in the next sample (2 lagging + 1
+    friction), 1 % (friction) on the other eight plateau samples."""
+    v = [0.0] + [100.0] * 10
+    ct = [0.0, 10.0] + [0.0] * 9
+    at = [0.0, 9.0, 3.0] + [1.0] * 8
+    return v, ct, at
+
+
+def test_plateau_friction_is_the_mean_torque_at_speed_without_command_torque():
+    from firmware_py.metrics import plateau_friction
+    v, ct, at = _friction_window()
+    # plateau samples t = 2..10 (|CmdTrq| < 1 %, CmdVel = peak): (3 + 8 x 1) / 9
+    cfg = TunerConfig(min_cmd_trq_pct=1.0)
+    assert plateau_friction(v, ct, at, cfg) == pytest.approx(11.0 / 9.0)
+    # negative travel: ActTrq x sign(CmdVel) gives the same friction
+    assert plateau_friction([-x for x in v], [-x for x in ct], [-x for x in at],
+                            cfg) == pytest.approx(11.0 / 9.0)
+    # no sample at speed: 0
+    assert plateau_friction([0.0] * 11, ct, at, cfg) == 0.0
+
+
+def test_torque_factor_friction_removes_plateau_friction_from_lag_samples():
+    v, ct, at = _friction_window()
+    # A_high = {t = 1} (the only nonzero |a|); lag 1 adds t = 2.
+    base = dict(min_cmd_trq_pct=1.0, min_high_count=1)
+    plain = metrics(v, v, None, None, ct, at, config=TunerConfig(**base))
+    lagged = metrics(v, v, None, None, ct, at,
+                     config=TunerConfig(torque_factor_lag_samples=1, **base))
+    fixed_cfg = TunerConfig(torque_factor_lag_samples=1, torque_factor_friction=True, **base)
+    fixed = metrics(v, v, None, None, ct, at, config=fixed_cfg)
+    assert plain.high_count == lagged.high_count == fixed.high_count == 1
+    assert plain.torque_factor == pytest.approx(9.0 / 10.0)
+    assert lagged.torque_factor == pytest.approx((9.0 + 3.0) / 10.0)
+    # F = 11/9: (|9 - 11/9| + |3 - 11/9|) / 10 = (70/9 + 16/9) / 10 = 86/90
+    assert fixed.torque_factor == pytest.approx(86.0 / 90.0)
+    ev = WindowEvaluator(TunerConfig(window_n=11, torque_factor_lag_samples=1,
+                                     torque_factor_friction=True, **base))
+    zeros = [0.0] * 11
+    ev.signals[:] = np.array([v, v, zeros, zeros, ct, at])
+    rec = MetricsRecord()
+    ev.evaluate(rec)
+    assert rec.torque_factor == pytest.approx(86.0 / 90.0, rel=1e-12)
+
+
 def test_percentile_80_selects_top_fifth_with_decelerations():
     # |a| = 10, 20, ..., 100 (signs alternate); percentile80 of 10 values = 82 (linear
     # interpolation at index 7.2); samples above it: |a| = 90 and 100
@@ -209,15 +255,16 @@ def windows(draw):
     deadband = draw(st.sampled_from([0.0, 0.5, 10.0]))
     min_count = draw(st.integers(1, 5))
     lag = draw(st.integers(0, 2))
-    return np.array(rows, dtype=float), deadband, min_count, lag
+    friction = draw(st.booleans())
+    return np.array(rows, dtype=float), deadband, min_count, lag, friction
 
 
 @settings(max_examples=150, deadline=None)
 @given(windows())
 def test_evaluator_agrees_with_reference(w):
-    rows, deadband, min_count, lag = w
+    rows, deadband, min_count, lag, friction = w
     cfg = TunerConfig(window_n=rows.shape[1], zcr_deadband=deadband, min_high_count=min_count,
-                      torque_factor_lag_samples=lag)
+                      torque_factor_lag_samples=lag, torque_factor_friction=friction)
     ev = WindowEvaluator(cfg)
     ev.signals[:] = rows
     rec = MetricsRecord()
