@@ -12,11 +12,20 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The main job on the embedded default: tune the emulated drive from factory defaults.
 demo: $(STAMP)
 	$(BIN)/servotune demo
 
-test: $(STAMP)
+# The whole suite: the tests on this machine, then the SocketCAN tests inside a VM.
+test: test-unit test-vcan
+
+test-unit: $(STAMP)
+	bash .ci/install-mbpoll.sh
 	$(BIN)/python -m pytest -q
+
+# Boots a real Linux kernel (qemu, virtme-ng), brings vcan0 up, runs the tests marked `vcan`.
+test-vcan: $(STAMP)
+	bash .ci/vcan/run-vcan-tests.sh
 
 bench: $(STAMP)
 	$(BIN)/servotune bench
