@@ -11,17 +11,13 @@ import json
 import sys
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import can
-
-from drive_emulator import DriveEmulator
-from drive_emulator.plant import Plant, PlantError
 from tools.cli import JobError, UserError
 from tools.cmd_tune import add_session_arguments, load_profile, options_from_args
-from tools.link import LinkError
-from tools.report import summary_lines
-from tools.runner import default_out_dir, run_canopen_session
-from tools.session import SessionError
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    from drive_emulator.plant import Plant
 
 SCENARIOS = {"constant": "constant", "variable": "variable"}
 
@@ -45,6 +41,11 @@ def register(sub) -> None:
 
 
 def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
+    import can
+
+    from drive_emulator import DriveEmulator
+    from tools.runner import run_canopen_session
+
     channel = f"servotune-demo-{uuid.uuid4().hex[:8]}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
@@ -63,6 +64,12 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
 
 
 def run(args) -> int:
+    from drive_emulator.plant import Plant, PlantError
+    from tools.link import LinkError
+    from tools.report import summary_lines
+    from tools.runner import default_out_dir
+    from tools.session import SessionError
+
     try:
         plant = Plant.from_toml(args.plant) if args.plant else Plant.default()
     except PlantError as exc:

@@ -11,7 +11,6 @@ from pathlib import Path
 
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
-from protocol.eds import write_eds
 from tools.cli import UserError
 
 
@@ -42,6 +41,8 @@ def dictionary(node_id: int):
 
 
 def run(args) -> int:
+    from protocol.eds import write_eds
+
     try:
         node_id = check_node_id(args.node_id)
     except NodeIdError as exc:

@@ -12,14 +12,19 @@ import argparse
 import signal
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import can
-
-from drive_emulator.device import TIMING_MODES, DeviceConfigError, DriveEmulator
-from drive_emulator.plant import Plant, PlantError
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
 from tools.cli import JobError, UserError
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    import can
+
+# drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
+# the emulator (numpy, python-can): every servotune start registers this parser.
+# tests/vcan/test_cli_start.py checks that the two agree.
+TIMING_MODES = ("sync", "realtime", "free")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _open_bus(args: argparse.Namespace) -> can.BusABC:
+    import can
+
     kwargs = {"interface": args.interface, "channel": args.channel}
     if args.bitrate is not None:
         kwargs["bitrate"] = args.bitrate
@@ -60,6 +67,9 @@ def _open_bus(args: argparse.Namespace) -> can.BusABC:
 
 
 def run(args: argparse.Namespace) -> int:
+    from drive_emulator.device import DeviceConfigError, DriveEmulator
+    from drive_emulator.plant import Plant, PlantError
+
     try:
         node_id = check_node_id(args.node_id)
     except NodeIdError as exc:

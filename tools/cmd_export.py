@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from tools.busargs import add_bus_arguments, describe, open_bus
 from tools.cli import JobError, UserError
-from tools.logtable import FORMATS, LogTableError, read_csv, records_to_columns, write_table
-from tools.trace import TRACE_SUFFIXES, TraceError, log_from_trace
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    import numpy as np
+
+# tools.logtable.FORMATS and tools.trace.TRACE_SUFFIXES, written out so that registering this
+# parser (every servotune start) does not import numpy, the trace readers and the emulator's
+# log format. tests/vcan/test_cli_start.py checks that they agree.
+FORMATS = ("csv", "parquet", "jsonl")
+TRACE_SUFFIXES = (".log", ".asc", ".trc", ".csv", ".blf")
 
 
 def register(sub) -> None:
@@ -42,6 +48,9 @@ def register(sub) -> None:
 
 
 def _columns_from_source(args) -> tuple[dict[str, np.ndarray], str]:
+    from tools.logtable import LogTableError, read_csv, records_to_columns
+    from tools.trace import TraceError, log_from_trace
+
     src = args.source
     if src == "live":
         return _live(args), "live"
@@ -64,8 +73,11 @@ def _columns_from_source(args) -> tuple[dict[str, np.ndarray], str]:
 
 
 def _live(args) -> dict[str, np.ndarray]:
+    import numpy as np
+
     from tools.link import LinkError
     from tools.link_canopen import CanopenLink
+    from tools.logtable import records_to_columns
     from tools.profile import DriveProfile
 
     node = args.node_id or 1
@@ -98,6 +110,8 @@ def _live(args) -> dict[str, np.ndarray]:
 
 
 def run(args) -> int:
+    from tools.logtable import LogTableError, write_table
+
     cols, stem = _columns_from_source(args)
     fmt = args.format
     if fmt is None:

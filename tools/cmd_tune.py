@@ -6,13 +6,19 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tools.busargs import add_bus_arguments, describe, open_bus
 from tools.cli import JobError, UserError
-from tools.link import LinkError
-from tools.profile import DriveProfile, ProfileError
-from tools.runner import TRACE_FORMATS, default_out_dir, run_canopen_session
-from tools.session import SessionError, SessionOptions
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    from tools.profile import DriveProfile
+    from tools.session import SessionOptions
+
+# tools.runner.TRACE_FORMATS, written out so that registering this parser (every servotune
+# start) does not import the session, the report and matplotlib.
+# tests/vcan/test_cli_start.py checks that the two agree.
+TRACE_FORMATS = ("blf", "log")
 
 
 def add_session_arguments(p: argparse.ArgumentParser) -> None:
@@ -65,6 +71,8 @@ def register(sub) -> None:
 
 
 def load_profile(path: Path | None) -> DriveProfile:
+    from tools.profile import DriveProfile, ProfileError
+
     try:
         return DriveProfile.load(path) if path else DriveProfile.default()
     except ProfileError as exc:
@@ -72,6 +80,8 @@ def load_profile(path: Path | None) -> DriveProfile:
 
 
 def options_from_args(args, name: str, program: str) -> SessionOptions:
+    from tools.session import SessionOptions
+
     if args.window < 50:
         raise UserError(f"--window must be at least 50 samples (got {args.window})")
     if args.max_windows < 1:
@@ -106,6 +116,10 @@ def parse_tuner_overrides(items: list[str]) -> dict:
 
 
 def run(args) -> int:
+    from tools.link import LinkError
+    from tools.runner import default_out_dir, run_canopen_session
+    from tools.session import SessionError
+
     profile = load_profile(args.profile)
     options = options_from_args(args, args.program, args.program)
     out = args.out or default_out_dir("tune")
