@@ -53,7 +53,8 @@ class TunerConfig:
     severe_mae_vel_mm_s: float = 0.0    # [mm/s] MAE_vel above this is oscillation whatever the
                                         # ZCR (100 ms samples alias a violent resonance swing),
                                         # without inertia update; 0 = off (paper)
-    inertia_keeps_torque_gain: bool = False  # True: when the inertia setting moves by f, R
+    inertia_keeps_torque_gain: bool = False  # True: when the inertia setting moves by f
+                                        # (|f - 1| > inertia_settle_tol), R
                                         # goes to the highest table level whose SpdGain x
                                         # (1 + J/100) does not exceed the old one (down when J
                                         # rises; up, outside oscillation, when J falls); False =

@@ -33,6 +33,26 @@ Rules, in the order they are applied:
    Torque filter 2 moves by the same amount as torque filter 1 (the paper gives no rule).
 6. position command filter: +1 step if max |a| > 50 mm/s^2 (eq. 14, ``eq14_acc_limit``).
 7. every output is clamped to the drive's limits (``s36_clamp``).
+
+Calibration rules (ours, each a TunerConfig field whose default is off, i.e. the paper; see
+docs/tuner.md for why and for the measured figures):
+
+- ``severe_mae_vel_mm_s`` > 0: MAE_vel above it is OSCILLATION whatever the ZCR, with the
+  strongest eq. 15-16 factors (g = osc_g_min, i = osc_i_max) when the ZCR is below its threshold,
+  and no inertia update (``c_severe``).
+- ``osc_inertia_update`` False: no eq. 6 / asymmetry update in an oscillation window
+  (``c_osc_no_inertia``).
+- ``inertia_settle_tol`` > 0: the decision's ``inertia_settled`` is true only when the factor
+  was measured (eq. 5 defined, not vetoed) and |f - 1| <= tol; the block counts a HOLD towards
+  convergence only when settled. With ``inertia_first`` a TRACKING window whose inertia is not
+  settled keeps R and the gains (``c_inertia_first``).
+- ``inertia_keeps_torque_gain``: with |f - 1| > inertia_settle_tol (and f != 1), R goes to floor(F_table^-1(SpdGain1 x (100 + J) /
+  (100 + J f)) + slack) (slack = ``torque_gain_level_slack`` when f < 1, else 0): down when
+  the inertia rises (any regime), up when it falls (not in OSCILLATION, and below the ceiling),
+  so the drive's torque gain 2 pi SpdGain J_motor (1 + J/100) does not rise (``c_torque_gain``).
+- ``osc_level_ceiling``: ``level_ceiling`` (the block's memory of the lowest level that
+  oscillated in the run; 0 = none) caps tracking at ceiling - 1; a tracking window that cannot
+  rise any more is a HOLD (``c_level_ceiling``).
 """
 
 from __future__ import annotations
@@ -297,7 +317,7 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
         g = 1.0
         i = 1.0
         new_level = level
-    if cfg.inertia_keeps_torque_gain and f != 1.0:
+    if cfg.inertia_keeps_torque_gain and abs(f - 1.0) > cfg.inertia_settle_tol and f != 1.0:
         # the drive's velocity loop torque gain is 2 pi SpdGain J_motor (1 + ratio / 100):
         # keep it where the last window measured it (above the resonance only J_motor answers,
         # so a rising setting would raise the gain there; a falling one would lose bandwidth)

@@ -16,7 +16,11 @@ Definitions (N samples, t = 0..N-1; velocity error e_t = CmdVel_t - ActVel_t):
 * A_high = {t : |a_t| > percentile_80(|a|) and |CmdTrq_t| >= min_cmd_trq_pct}. Decelerations
   count (|a|). The percentile is numpy's default (linear interpolation).
 * ``torque_factor`` = sum_{A_high} |ActTrq| / sum_{A_high} |CmdTrq| (= ratio of the means, eq. 5);
-  NaN ("undefined") when |A_high| < min_high_count.
+  NaN ("undefined") when |A_high| < min_high_count. The sums run over A_high widened by the
+  ``torque_factor_lag_samples`` samples after each member. With ``torque_factor_friction``
+  ActTrq_t is replaced by ActTrq_t - F sign(CmdVel_t), F = ``plateau_friction`` (the mean
+  ActTrq sign(CmdVel) over samples at speed without command torque), so a lag sample taken at
+  speed adds its lagging torque but not the friction.
 * ``high_count`` = |A_high|.
 * ``zcr`` = (number of sign changes of e) / (N - 1) (eq. 7). A sample's state is +1 if
   e_t > zcr_deadband, -1 if e_t < -zcr_deadband, otherwise it keeps the previous state

@@ -430,3 +430,14 @@ def test_property_calibration_rules_keep_outputs_within_limits(case, ceiling, ta
         assert a.stiffness < ceiling
     cap = table.value(TRQ_FILT, a.stiffness) + 2 * cfg.trq_filt_step_ms
     assert a.trq_filt1 <= cap + 1e-12
+
+
+def test_torque_gain_rule_ignores_inertia_moves_within_the_settle_tolerance():
+    # J 100 -> 104: 100 x 200 / 204 = 98.0 Hz = level 9.80 -> 9 without a tolerance; within
+    # inertia_settle_tol = 0.05 the level stays 10
+    d = D(M(torque_factor=1.04, high_count=50), p=KV,
+          cfg=TunerConfig(inertia_keeps_torque_gain=True))
+    assert d.params_after.stiffness == 9
+    d = D(M(torque_factor=1.04, high_count=50), p=KV,
+          cfg=TunerConfig(inertia_keeps_torque_gain=True, inertia_settle_tol=0.05))
+    assert d.params_after.stiffness == 10 and "c_torque_gain" not in d.rules_fired
