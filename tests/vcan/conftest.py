@@ -37,6 +37,9 @@ SERVOTUNE_SCRIPT = Path(sys.executable).with_name("servotune")
 # the start of the recording afterwards. 'ready' in ASCII.
 PROBE_ID = 0x7FF
 PROBE_DATA = b"ready"
+# The frame `Candump.wait_flushed` sends at the end: the kernel delivers frames to candump in
+# order, so once it shows this one it has recorded every frame sent before. 'end' in ASCII.
+END_DATA = b"end"
 
 WAIT_S = 60.0          # bound for any single wait inside the slow VM
 # One `servotune` start in the guest took 20-27 s on a quiet machine and over 60 s at load 5:
@@ -95,6 +98,24 @@ class Peer:
         return (f"{self.name} ({' '.join(self.argv)}), exit {self.proc.returncode}\n"
                 f"--- stdout ---\n{self.stdout()[-2000:]}\n--- stderr ---\n{self.stderr()[-2000:]}")
 
+    def wait_output(self, text: str, timeout_s: float = WAIT_S, *, stream: str = "stdout") -> str:
+        """Wait until `text` appears in the peer's stdout (or stderr); return that output.
+
+        A peer that ends first, or a wait that runs out, fails the test with its output.
+        """
+        read = self.stdout if stream == "stdout" else self.stderr
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            got = read()
+            if text in got:
+                return got
+            if not self.running():
+                pytest.fail(f"{self.name} ended before printing {text!r}\n{self.describe()}",
+                            pytrace=False)
+            time.sleep(0.2)
+        pytest.fail(f"{self.name} printed no {text!r} within {timeout_s:.0f} s\n"
+                    f"{self.describe()}", pytrace=False)
+
     def wait(self, timeout_s: float = WAIT_S) -> int:
         """Wait for the exit status; a peer still running after timeout_s fails the test."""
         try:
@@ -150,15 +171,35 @@ def peers(tmp_path: Path):
         group.stop_all()
 
 
+def servotune_argv(*args: str) -> list[str]:
+    """The command line a user types, ``servotune *args``, for this checkout."""
+    if SERVOTUNE_SCRIPT.exists():
+        return [str(SERVOTUNE_SCRIPT), *args]
+    return [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())",
+            *args]
+
+
 @pytest.fixture
 def servotune() -> Callable[..., list[str]]:
     """``servotune(*args)`` is the command line a user types, for this checkout."""
-    def argv(*args: str) -> list[str]:
-        if SERVOTUNE_SCRIPT.exists():
-            return [str(SERVOTUNE_SCRIPT), *args]
-        return [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())",
-                *args]
-    return argv
+    return servotune_argv
+
+
+def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S,
+               watch: Sequence[Peer] = ()) -> None:
+    """Poll `condition` until it holds; fail naming `what` (with the watched peers' output)
+    when it does not within timeout_s, or as soon as a watched peer has ended."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if condition():
+            return
+        ended = [p for p in watch if not p.running()]
+        if ended or time.monotonic() >= deadline:
+            why = (f"{', '.join(p.name for p in ended)} ended" if ended
+                   else f"not within {timeout_s:.0f} s")
+            details = "\n".join(p.describe() for p in watch)
+            pytest.fail(f"waiting for {what}: {why}\n{details}", pytrace=False)
+        time.sleep(0.2)
 
 
 def run_tool(argv: Sequence[str], timeout_s: float = WAIT_S) -> subprocess.CompletedProcess:
@@ -209,14 +250,33 @@ class Candump:
         pytest.fail(f"candump recorded {len(self.recorded_lines())} of {count} frames within "
                     f"{timeout_s:.0f} s\n{self.peer.describe()}", pytrace=False)
 
+    def wait_flushed(self, bus, timeout_s: float = WAIT_S) -> None:
+        """Send the end frame over bus and wait until candump shows it: every frame sent
+        before it is then recorded. The recording ends before the end frame."""
+        import can
+        end_text = f"{PROBE_ID:03X}#{END_DATA.hex().upper()}"
+        bus.send(can.Message(arbitration_id=PROBE_ID, data=END_DATA, is_extended_id=False))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(ln.endswith(end_text) for ln in self.lines()):
+                return
+            if not self.peer.running():
+                break
+            time.sleep(0.1)
+        pytest.fail(f"candump showed no end frame within {timeout_s:.0f} s\n"
+                    f"{self.peer.describe()}", pytrace=False)
+
     def recorded_lines(self) -> list[str]:
-        """candump's lines after the leading probe frames."""
+        """candump's lines after the leading probe frames and before an end frame."""
         probe_text = f"{PROBE_ID:03X}#{PROBE_DATA.hex().upper()}"
+        end_text = f"{PROBE_ID:03X}#{END_DATA.hex().upper()}"
         lines = self.lines()
         start = 0
         while start < len(lines) and lines[start].endswith(probe_text):
             start += 1
-        return lines[start:]
+        end = next((i for i in range(start, len(lines)) if lines[i].endswith(end_text)),
+                   len(lines))
+        return lines[start:end]
 
     def stop(self) -> Path:
         """End candump and write its recording (without probes) as a candump .log file."""
