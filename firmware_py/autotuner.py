@@ -43,7 +43,7 @@ from enum import IntEnum
 import numpy as np
 
 from firmware_py.config import TunerConfig
-from firmware_py.decide import Decision, DecisionRecord, Regime, decide_into
+from firmware_py.decide import B_TRQ_GAIN, Decision, DecisionRecord, Regime, decide_into
 from firmware_py.errors import ConfigError, TunerError
 from firmware_py.metrics import MetricsRecord, WindowEvaluator, WindowMetrics
 from firmware_py.params import TunerParams
@@ -155,6 +155,7 @@ class AutoTuner:
         self._rejects_in_row = 0
         self._holds = 0
         self._ceiling = 0                 # lowest level that oscillated in this run; 0 = none
+        self._trq_gain_ref = 0.0          # torque gain kept by c_torque_gain; 0 = none
         self._finish_after_apply = False
         self._wait_cycles = 0
         self._timeout_cycles = config.apply_timeout_cycles
@@ -277,9 +278,16 @@ class AutoTuner:
         self._eval.evaluate(self._mrec)
         rec = self._drec
         level = self._params.stiffness
-        decide_into(rec, self._mrec, self._params, self._cfg, self._table, self._ceiling)
+        decide_into(rec, self._mrec, self._params, self._cfg, self._table, self._ceiling,
+                    self._trq_gain_ref)
         if rec.regime == Regime.OSCILLATION and (self._ceiling == 0 or level < self._ceiling):
             self._ceiling = level
+        if rec.regime == Regime.OSCILLATION:
+            self._trq_gain_ref = 0.0                  # that gain was too high: start afresh
+        elif rec.rules_mask & B_TRQ_GAIN:
+            self._trq_gain_ref = rec.trq_gain_ref     # keep the target, not the rounded set
+        elif rec.params_after.stiffness != level:
+            self._trq_gain_ref = 0.0                  # tracking moved R: start afresh
         out = self.out
         out.windows_evaluated += 1
         out.decision_record = rec
@@ -327,6 +335,7 @@ class AutoTuner:
         self._error_id = TunerError.NONE
         self._holds = 0
         self._ceiling = 0
+        self._trq_gain_ref = 0.0
         self._rejects_in_row = 0
         self._restart_collection()
         self._state = TunerState.COLLECT

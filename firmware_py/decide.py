@@ -189,7 +189,7 @@ class DecisionRecord:
     """Mutable, preallocated twin of Decision that ``decide_into`` writes (cycle-safe)."""
 
     __slots__ = ("regime", "g_factor", "i_factor", "inertia_factor", "rules_mask", "error_id",
-                 "params_before", "params_after", "seq", "inertia_settled")
+                 "params_before", "params_after", "seq", "inertia_settled", "trq_gain_ref")
 
     def __init__(self) -> None:
         self.regime = Regime.HOLD
@@ -202,6 +202,7 @@ class DecisionRecord:
         self.params_after = TunerParams()
         self.seq = 0                 # incremented by every decide_into
         self.inertia_settled = True  # the window's inertia factor within inertia_settle_tol
+        self.trq_gain_ref = 0.0      # Hz x (100 + J %): the torque gain c_torque_gain kept
 
     def changed(self) -> bool:
         return not self.params_after.equals(self.params_before)
@@ -219,11 +220,15 @@ def _clamp(lo: float, x: float, hi: float) -> float:
 
 
 def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
-                table: StiffnessTable, level_ceiling: int = 0) -> None:
+                table: StiffnessTable, level_ceiling: int = 0,
+                trq_gain_ref: float = 0.0) -> None:
     """Apply the rules (module docstring) to metrics ``m`` (a WindowMetrics or a
     MetricsRecord) and parameters ``p``; write the outcome into ``rec``. Allocates nothing.
     ``level_ceiling`` (0 = none) is the lowest level that oscillated earlier in the run; with
-    ``cfg.osc_level_ceiling`` tracking never raises R to it or above."""
+    ``cfg.osc_level_ceiling`` tracking never raises R to it or above. ``trq_gain_ref`` (0 = the
+    current set's) is the torque gain SpdGain1 x (100 + J) that ``inertia_keeps_torque_gain``
+    keeps; the block passes the one the rule last kept, so rounding down to whole levels does
+    not accumulate over successive inertia steps (``rec.trq_gain_ref`` is the one used)."""
     rec.seq += 1
     before = rec.params_before
     out = rec.params_after
@@ -234,6 +239,7 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
     rec.i_factor = 1.0
     rec.inertia_factor = 1.0
     rec.inertia_settled = True
+    rec.trq_gain_ref = 0.0
     if not m.finite:
         rec.regime = Regime.ERROR
         rec.rules_mask = B_NONFINITE
@@ -321,9 +327,12 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
         # the drive's velocity loop torque gain is 2 pi SpdGain J_motor (1 + ratio / 100):
         # keep it where the last window measured it (above the resonance only J_motor answers,
         # so a rising setting would raise the gain there; a falling one would lose bandwidth)
-        keep = (100.0 + p.inertia_ratio_pct) / (100.0 + p.inertia_ratio_pct * f)
+        ref = trq_gain_ref if trq_gain_ref > 0.0 else p.spd_gain1 * (100.0 + p.inertia_ratio_pct)
+        rec.trq_gain_ref = ref
+        target = ref / (100.0 + p.inertia_ratio_pct * f)
+        keep = target / p.spd_gain1
         slack = cfg.torque_gain_level_slack if f < 1.0 else 0.0   # never upwards when J rises
-        cap = int(math.floor(table.level_of_spd_gain(p.spd_gain1 * keep) + slack + 1e-9))
+        cap = int(math.floor(table.level_of_spd_gain(target) + slack + 1e-9))
         if f > 1.0 and cap < new_level:
             new_level = cap
             mask |= B_TRQ_GAIN
@@ -433,7 +442,8 @@ _DEFAULT_TABLE: list[StiffnessTable] = []
 
 
 def decide(metrics: WindowMetrics, params: TunerParams, config: TunerConfig,
-           table: StiffnessTable | None = None, level_ceiling: int = 0) -> Decision:
+           table: StiffnessTable | None = None, level_ceiling: int = 0,
+           trq_gain_ref: float = 0.0) -> Decision:
     """The decision for one window (reference entry point, allocates).
 
     ``params`` must be within ``config.limits`` (the gains 1 must be > 0); ``table`` defaults
@@ -445,5 +455,5 @@ def decide(metrics: WindowMetrics, params: TunerParams, config: TunerConfig,
             _DEFAULT_TABLE.append(StiffnessTable.load_default())
         table = _DEFAULT_TABLE[0]
     rec = DecisionRecord()
-    decide_into(rec, metrics, params, config, table, level_ceiling)
+    decide_into(rec, metrics, params, config, table, level_ceiling, trq_gain_ref)
     return rec.snapshot(metrics)

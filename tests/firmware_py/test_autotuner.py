@@ -348,3 +348,31 @@ def test_level_ceiling_remembers_oscillating_level_and_converges_below_it(make_t
 def test_without_level_ceiling_tracking_returns_to_the_oscillating_level(make_tuner):
     fb, levels = _ceiling_run(make_tuner)
     assert levels[:3] == [8, 10, 12]
+
+
+def test_torque_gain_kept_over_successive_inertia_steps_without_rounding_drift(make_tuner):
+    # Every window: ramps with ActTrq = 1.5 x CmdTrq and no velocity error, so eq. 5 reads 1.5
+    # and the regime holds; J 100 -> 150 -> 225 -> 337.5 -> 506.25. The kept torque gain is the
+    # factory set's 75 Hz x (100 + 100) = 15000; the 400 W table (level: Hz 2: 17.2, 3: 24.4,
+    # 4: 31.7, 6: 46.1, 7: 53.3, 8: 60.6):
+    # 15000 / 250 = 60.0 -> 7; / 325 = 46.15 -> 6; / 437.5 = 34.3 -> 4; / 606.25 = 24.7 -> 3.
+    # Rounding from each rounded set instead: 53.3 x 250 / 325 = 41.0 -> 5; 38.9 x 325 / 437.5
+    # = 28.9 -> 3; 24.4 x 437.5 / 606.25 = 17.6 -> 2, i.e. 7, 5, 3, 2.
+    fb = make_tuner(window_n=20, min_high_count=1, max_windows=4, inertia_settle_tol=0.05,
+                    inertia_keeps_torque_gain=True)
+    fb.inp.execute = True
+    levels = []
+    k = 0
+    for _ in range(400):
+        v = 100.0 if k % 10 in (1, 2, 3, 4, 5) else 0.0
+        ramp = k % 10 in (1, 6)
+        ct = (10.0 if k % 10 == 1 else -10.0) if ramp else 0.0
+        feed(fb, [(v, v, 0.0, 0.0, ct, 1.5 * ct)])
+        k += 1
+        if fb.out.update_ready:
+            assert fb.out.decision.metrics.torque_factor == pytest.approx(1.5)
+            levels.append(fb.out.params.stiffness)
+        if fb.out.done:
+            break
+    assert levels == [7, 6, 4, 3]
+    assert fb.out.params.inertia_ratio_pct == pytest.approx(506.25)

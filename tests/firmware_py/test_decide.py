@@ -441,3 +441,17 @@ def test_torque_gain_rule_ignores_inertia_moves_within_the_settle_tolerance():
     d = D(M(torque_factor=1.04, high_count=50), p=KV,
           cfg=TunerConfig(inertia_keeps_torque_gain=True, inertia_settle_tol=0.05))
     assert d.params_after.stiffness == 10 and "c_torque_gain" not in d.rules_fired
+
+
+def test_torque_gain_reference_keeps_rounding_from_accumulating():
+    # The set R7 (70 Hz), J 160 came from keeping 100 Hz x (100 + 100) = 20000 (R10, J 100):
+    # 20000 / 260 = 76.9 Hz, rounded down to level 7. Now J 160 -> 176: the kept target is
+    # 20000 / 276 = 72.5 Hz = level 7.25 -> R7; from the rounded set instead,
+    # 70 x 260 / 276 = 65.9 Hz = level 6.59 -> R6.
+    p = TunerParams(inertia_ratio_pct=160.0, pos_gain1=35.0, spd_gain1=70.0, stiffness=7)
+    cfg = TunerConfig(inertia_keeps_torque_gain=True, inertia_settle_tol=0.05)
+    m = M(torque_factor=1.1, high_count=50)
+    d = decide(m, p, cfg, T, trq_gain_ref=20000.0)
+    assert d.params_after.stiffness == 7
+    d = decide(m, p, cfg, T)
+    assert d.params_after.stiffness == 6
