@@ -46,9 +46,10 @@ docs/tuner.md for why and for the measured figures):
   was measured (eq. 5 defined, not vetoed) and |f - 1| <= tol; the block counts a HOLD towards
   convergence only when settled. With ``inertia_first`` a TRACKING window whose inertia is not
   settled keeps R and the gains (``c_inertia_first``).
-- ``inertia_keeps_torque_gain``: with |f - 1| > inertia_settle_tol (and f != 1), R goes to floor(F_table^-1(SpdGain1 x (100 + J) /
-  (100 + J f)) + slack) (slack = ``torque_gain_level_slack`` when f < 1, else 0): down when
-  the inertia rises (any regime), up when it falls (not in OSCILLATION, and below the ceiling),
+- ``inertia_keeps_torque_gain``: with |f - 1| > inertia_settle_tol (and f != 1), R goes to
+  floor(F_table^-1(G / (100 + J f)) + slack), G = ``trq_gain_ref`` or SpdGain1 x (100 + J)
+  of the current set, slack = ``torque_gain_level_slack`` when f < 1, else 0: down when the
+  inertia rises (any regime), up when it falls (not in OSCILLATION, and below the ceiling),
   so the drive's torque gain 2 pi SpdGain J_motor (1 + J/100) does not rise (``c_torque_gain``).
 - ``osc_level_ceiling``: ``level_ceiling`` (the block's memory of the lowest level that
   oscillated in the run; 0 = none) caps tracking at ceiling - 1; a tracking window that cannot
@@ -125,7 +126,7 @@ RULE_TEXT = {
     "c_osc_no_inertia": "oscillation window: its torques do not measure the inertia, inertia kept",
     "c_inertia_first": "inertia still moving: stiffness kept until it settles (tracking deferred)",
     "c_level_ceiling": "stiffness held below the lowest level that oscillated in this run",
-    "c_torque_gain": "inertia raised: velocity gain lowered so the loop's torque gain does not rise",
+    "c_torque_gain": "inertia moved: stiffness level moved so the loop's torque gain does not rise",
 }
 _BIT = {name: 1 << k for k, name in enumerate(RULE_IDS)}
 B_NONFINITE, B_INERTIA, B_UNDEFINED, B_ASYM = 1, 2, 4, 8

@@ -14,15 +14,16 @@ on many plants quickly (about 1 s of wall time per 100 s window). Used by
 | after_mae_vel | mm/s | MAE_vel of a fresh validation window on the final set |
 | after_mae_pos, after_zcr | mm, - | the validation window's MAE_pos and zero-crossing rate |
 | worst_mae_vel | mm/s | the largest MAE_vel of any window, validation included |
-| guard_would_fire | bool | some window was worse than 1.25 x the best so far + 0.5 mm/s (the session's guard) |
-| peak_act_trq_pct | % rated | the largest |ActTrq| of any 100 ms log record (mean torque) |
-| faulted | bool | the drive raised a following-error fault |
-| true_inertia_ratio_pct, inertia_ratio_pct | % | the plant's true ratio and the tuner's final setting |
+| guard_would_fire | bool | a window worse than 1.25 x the best so far + 0.5 mm/s (guard) |
+| peak_act_trq_pct | % rated | the largest |ActTrq| of any 100 ms log record |
+| faulted | bool | the drive flagged overspeed or a following-error fault (no window is set) |
+| true_inertia_ratio_pct | % | the plant's true inertia ratio |
+| inertia_ratio_pct | % | the tuner's final inertia setting |
 | inertia_error | - | final setting / true - 1 |
 | windows | windows | windows the tuner evaluated |
 | converged, error_id | bool, str | the tuner's outcome |
 | params_after | dict | the final TunerParams |
-| trace | list of dict | per window: mae_vel, mae_pos, zcr, torque_factor, high_count, regime, stiffness, inertia |
+| trace | list of dict | per window: metrics, regime, new stiffness and inertia |
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def simulate_session(plant: Plant, program: int, overrides: dict | None = None,
         "worst_mae_vel": worst,
         "guard_would_fire": guard,
         "peak_act_trq_pct": peak_trq,
-        "faulted": bool(axis.following_error_fault),
+        "faulted": bool(axis.following_error_fault or axis.overspeed),
         "true_inertia_ratio_pct": true_ratio,
         "inertia_ratio_pct": float(p.inertia_ratio_pct),
         "inertia_error": float(p.inertia_ratio_pct) / true_ratio - 1.0 if true_ratio else
@@ -169,5 +170,6 @@ def format_row(name: str, res: dict) -> str:
     return (f"{name:<18} before {res['before_mae_vel']:6.2f} after {res['after_mae_vel']:6.2f} "
             f"worst {res['worst_mae_vel']:7.2f} J {res['inertia_ratio_pct']:7.1f}/"
             f"{res['true_inertia_ratio_pct']:.0f} ({100 * res['inertia_error']:+.1f} %) "
-            f"w {res['windows']:2d} conv {res['converged']!s:<5} guard {res['guard_would_fire']!s:<5} "
+            f"w {res['windows']:2d} conv {res['converged']!s:<5} "
+            f"guard {res['guard_would_fire']!s:<5} "
             f"R {res['params_after']['stiffness']} pk {res['peak_act_trq_pct']:.0f}%")
