@@ -6,7 +6,8 @@ the tests run in file order against it and the last one kills it with SIGKILL:
 
 1. ``servotune tune`` in a second process runs a short session to its end and writes its folder,
 2. ``candump -L vcan0`` recorded that session, and ``servotune export`` of the recording gives
-   the session's own ``log.csv`` record for record,
+   the session's own ``log.csv`` record for record (plus, at the end only, the few records the
+   session's last upload carried beyond the newest seq it had asked for; see the test),
 3. a hand-written ``cansend`` SDO upload of 0x1018:01 is answered with the bytes written out
    below by hand,
 4. ``cangen`` floods the bus: the drive keeps running, its log has no gap, an SDO read works,
@@ -164,8 +165,18 @@ def test_candump_recording_of_the_session_exports_the_same_records_as_its_log_cs
     assert rc == 0, export.describe()
     from_candump = _read_csv(exported)
     own = _read_csv(session["out"] / "log.csv")
-    assert [r[0] for r in from_candump] == [r[0] for r in own]
-    assert from_candump == own
+    # Every record of log.csv, value for value and in the same order, from the first one.
+    assert len(own) > 0
+    assert from_candump[:len(own)] == own
+    # The recording may hold a few newer records at the end, and only there: against a
+    # real-time drive, the session reads the newest seq, then uploads the log from its next
+    # seq; records the drive appended in between travel in that upload but are cut off by
+    # CanopenLink.read_log (max_count) and only read again by the next fetch, of which the
+    # last one has none. Measured: one extra record (695, after log.csv's 478..694).
+    extra = from_candump[len(own):]
+    last = own[-1][0]
+    assert [r[0] for r in extra] == list(range(last + 1, last + 1 + len(extra)))
+    assert len(extra) <= 200      # at most one upload's worth (0x2F10:05 upper limit)
 
 
 def test_cansend_sdo_upload_of_vendor_id_is_answered_with_expected_bytes(drive, candump, bus):
