@@ -61,10 +61,12 @@ def results_table(result: dict) -> list[str]:
     for key, label, unit in RESULT_LABELS:
         digits = 3 if key in ("zcr", "mae_pos") else 2
         rows.append([f"{label} [{unit}]", _num(b.get(key), digits), _num(a.get(key), digits)])
-    est = (result.get("params_after") or {}).get("inertia_ratio_pct")
+    setting_after = (result.get("params_after") or {}).get("inertia_ratio_pct")
     true = result.get("true_inertia_ratio_pct")
-    rows.append(["inertia ratio estimated [%]", _num(
-        (result.get("params_before") or {}).get("inertia_ratio_pct"), 0), _num(est, 0)])
+    rows.append(["inertia ratio setting on the drive [%]", _num(
+        (result.get("params_before") or {}).get("inertia_ratio_pct"), 0), _num(setting_after, 0)])
+    rows.append(["inertia ratio estimated by the tuner [%]", "-",
+                 _num(result.get("inertia_estimate_pct"), 0)])
     if true is not None:
         rows.append(["inertia ratio true (emulator) [%]", _num(true, 0), _num(true, 0)])
     return _table(["Result", "before", "after"], rows)

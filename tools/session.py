@@ -41,6 +41,8 @@ from tools.profile import LOGICAL_PARAMS, DriveProfile
 
 
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
+VIOLENT_RATIO = 3.0  # while the inertia estimate moves: a window 3x worse than the best ...
+VIOLENT_MARGIN_MM_S = 20.0  # ... and at least 20 mm/s worse is violent
 
 
 class SessionError(Exception):
@@ -150,8 +152,10 @@ class TuningSession:
             self.config = TunerConfig(**overrides)
         except (TypeError, ValueError) as exc:
             raise SessionError(f"bad tuner configuration: {exc}") from None
+        self.settle_tol = float(getattr(self.config, "inertia_settle_tol", 0.0) or 0.05)
         self.lost_records = 0
         self.discarded_records = 0
+        self.inertia_estimate: float | None = None  # the tuner's last estimate [%]
         self.windows: list[dict] = []
         self._counter = 0
         self._next_seq = 0
@@ -255,6 +259,7 @@ class TuningSession:
         status = "converged"
         error: str | None = None
         best = None  # (score, raw, window index)
+        prev_factor = None  # inertia factor of the decision that set up this window
         before = None
         before_cols = None
         window_cols: list[np.ndarray] = []
@@ -294,14 +299,25 @@ class TuningSession:
                             before = summarize(wcols, self.config)
                             before_cols = wcols
                         entry = self._window_entry(out, m, s)
+                        self.inertia_estimate = float(out.params.inertia_ratio_pct)
                         if best is None or s < best[0]:
                             best = (s, dict(self.current_raw), out.windows_evaluated)
-                        guard = (out.windows_evaluated > 1
-                                 and s > self.opt.guard_ratio * best[0] + GUARD_MARGIN_MM_S)
+                        # While the tuner still moves its inertia estimate, windows are
+                        # expected to vary (each new setting changes the real loop gain); the
+                        # guard then fires only on a violent window.
+                        settled = (prev_factor is not None
+                                   and abs(prev_factor - 1.0) <= self.settle_tol)
+                        limit = (self.opt.guard_ratio * best[0] + GUARD_MARGIN_MM_S if settled
+                                 else max(VIOLENT_RATIO * best[0], best[0] + VIOLENT_MARGIN_MM_S))
+                        guard = out.windows_evaluated > 1 and s > limit
+                        d = out.decision
+                        prev_factor = float(d.inertia_factor) if d is not None else None
                         if guard:
                             entry["guard"] = (
-                                f"window score {s:.3f} > {self.opt.guard_ratio} x best "
-                                f"{best[0]:.3f}: back to the set of window {best[2]}")
+                                f"window MAE_vel {s:.2f} mm/s > {limit:.2f} mm/s (best "
+                                f"{best[0]:.2f} mm/s, inertia "
+                                f"{'settled' if settled else 'still moving'}): back to the set "
+                                f"of window {best[2]}")
                             self.progress(self._progress_line(entry))
                             self.progress("guard: " + entry["guard"])
                             decisions_fh.write(json.dumps(entry) + "\n")
@@ -404,6 +420,8 @@ class TuningSession:
             "after": after,
             "params_before": self._eng(self.start_raw),
             "params_after": params_after,
+            "inertia_estimate_pct": (None if self.inertia_estimate is None
+                                     else round(self.inertia_estimate, 1)),
             "true_inertia_ratio_pct": None,
             "seconds": round(time.monotonic() - t0, 3),
             "out_dir": str(self.out),

@@ -98,6 +98,8 @@ def test_demo_scenario_improves_tracking_and_estimates_inertia(demo_result, inde
     assert s["after"]["mae_vel"] < 0.5 * s["before"]["mae_vel"]
     true = s["true_inertia_ratio_pct"]
     assert true == Plant.default().load.inertia_ratio_pct
+    assert s["converged"]
+    assert abs(s["inertia_estimate_pct"] - true) <= 0.15 * true
     assert abs(s["params_after"]["inertia_ratio_pct"] - true) <= 0.15 * true
     raw = json.loads((out / s["name"] / "params_after.json").read_text())["raw"]
     _assert_within_drive_limits(raw)
@@ -267,3 +269,61 @@ def test_sigint_to_a_running_demo_rolls_the_drive_back(tmp_path):
     after = json.loads((out / "constant" / "params_after.json").read_text())
     assert after["interrupted"] is True
     assert after["raw"] == before["raw"]
+
+
+# ---- several plants ----------------------------------------------------------------------------
+
+# Plants whose factory set is poor (the tuner must improve them), over the grid's range of inertia
+# ratios and resonances; and plants with a soft 80 Hz coupling whose factory set is already good,
+# where the session must not leave anything worse (it rolls back) and still estimates the inertia.
+PLANTS = [(50.0, 175.0), (300.0, 175.0), (1000.0, 175.0), (90.0, 400.0), (1000.0, 400.0)]
+SOFT_PLANTS = [(90.0, 80.0), (1000.0, 80.0)]
+
+
+def _plant(ratio: float, resonance: float) -> Plant:
+    import dataclasses
+
+    base = Plant.default()
+    return dataclasses.replace(base, load=dataclasses.replace(
+        base.load, inertia_ratio_pct=ratio, resonance_hz=resonance))
+
+
+def _tune_plant(tmp_path, ratio, resonance):
+    rig = Rig(tmp_path, plant=_plant(ratio, resonance))
+    try:
+        result = rig.session(tmp_path / "s", window=1000, max_windows=12)
+        counters = rig.emulator.counters
+    finally:
+        rig.close()
+    assert result["status"] != "drive_fault", result["error"]
+    assert counters.emcys == 0, "the drive raised an emergency (a fault) during tuning"
+    assert counters.handler_errors == 0
+    assert result["lost_records"] == 0
+    raw = json.loads((tmp_path / "s" / "params_after.json").read_text())["raw"]
+    _assert_within_drive_limits(raw)
+    est = result["inertia_estimate_pct"]
+    assert est is not None and abs(est - ratio) <= 0.15 * ratio, (
+        f"estimated {est} % for a true {ratio} %")
+    return result
+
+
+@pytest.mark.parametrize("ratio,resonance", PLANTS,
+                         ids=[f"J{int(r)}-f{int(f)}" for r, f in PLANTS])
+def test_session_improves_every_plant_and_estimates_its_inertia(tmp_path, ratio, resonance):
+    result = _tune_plant(tmp_path, ratio, resonance)
+    assert result["status"] in ("converged", "max_windows", "guard")
+    assert result["after"]["mae_vel"] < 0.8 * result["before"]["mae_vel"]
+    if result["status"] == "converged":
+        # the set left on the drive carries the estimate (after the guard it is the best
+        # measured set, whose inertia setting may be one of the estimates on the way)
+        assert abs(result["params_after"]["inertia_ratio_pct"] - ratio) <= 0.15 * ratio
+
+
+@pytest.mark.parametrize("ratio,resonance", SOFT_PLANTS,
+                         ids=[f"J{int(r)}-f{int(f)}" for r, f in SOFT_PLANTS])
+def test_session_never_leaves_a_good_plant_worse(tmp_path, ratio, resonance):
+    result = _tune_plant(tmp_path, ratio, resonance)
+    if result["status"] == "restored_start":
+        assert result["params_after"] == result["params_before"]
+    else:
+        assert result["after"]["mae_vel"] <= result["before"]["mae_vel"] + 0.5
