@@ -79,4 +79,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # `python -m tools.cli` runs this file as __main__: use the importable module's main so
+    # that UserError / JobError raised by the subcommands are the classes it catches.
+    from tools.cli import main as _main
+
+    sys.exit(_main())

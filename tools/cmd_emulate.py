@@ -50,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timing", choices=TIMING_MODES, default="realtime",
                    help="simulation timing (default realtime)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the disturbances")
+    p.add_argument("--modbus", metavar="HOST:PORT", default=None,
+                   help="also serve the drive over Modbus TCP at HOST:PORT (e.g. "
+                        "127.0.0.1:5020; ':5020' binds 127.0.0.1); unit id = node id")
     p.set_defaults(func=run)
 
 
@@ -89,7 +92,15 @@ def run(args: argparse.Namespace) -> int:
         plant = Plant.default()
     if args.params is not None and not args.params.parent.is_dir():
         raise UserError(f"{args.params.parent}: no such folder for the params file")
+    modbus_addr = None
+    if args.modbus is not None:
+        from drive_emulator.modbus_server import ModbusServerError, parse_modbus_address
+        try:
+            modbus_addr = parse_modbus_address(args.modbus)
+        except (ModbusServerError, ValueError) as exc:
+            raise UserError(str(exc)) from None
     bus = _open_bus(args)
+    modbus = None
     try:
         try:
             emulator = DriveEmulator(bus, node_id=node_id, plant=plant, timing=args.timing,
@@ -101,13 +112,24 @@ def run(args: argparse.Namespace) -> int:
                     for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             emulator.start()
+            if modbus_addr is not None:
+                from drive_emulator.modbus_server import start_drive_modbus_server
+                try:
+                    modbus = start_drive_modbus_server(emulator, *modbus_addr)
+                except (OSError, RuntimeError) as exc:
+                    emulator.stop()
+                    raise UserError(f"--modbus {args.modbus!r}: cannot serve there ({exc})") \
+                        from None
             print(f"servotune emulate: node {node_id} on {args.interface}:{args.channel}, "
                   f"timing {args.timing}, seed {args.seed}"
                   + (f", params {args.params}" if args.params else "")
+                  + (f", Modbus TCP {modbus.host}:{modbus.port} unit {node_id}" if modbus else "")
                   + " (Ctrl-C to stop)", flush=True)
             while not stop.wait(0.2):
                 if not emulator.running:
                     break
+            if modbus is not None:
+                modbus.stop()
             emulator.stop()
         finally:
             for sig, handler in previous.items():

@@ -63,6 +63,15 @@ def register(sub) -> None:
     p.add_argument("--program", choices=("constant", "variable"), default="constant",
                    help="test-run program: constant 400 mm/s, or variable 400/600 mm/s "
                         "(default: %(default)s)")
+    g = p.add_argument_group("transport")
+    g.add_argument("--transport", choices=("canopen", "modbus"), default="canopen",
+                   help="how to reach the drive (default: %(default)s)")
+    g.add_argument("--host", default="127.0.0.1",
+                   help="Modbus TCP host of the drive (default: %(default)s)")
+    g.add_argument("--port", type=int, default=5020,
+                   help="Modbus TCP port (default: %(default)s)")
+    g.add_argument("--unit", type=int, default=None,
+                   help="Modbus unit id (default: the --node-id)")
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (an emulator started with "
                         "--timing sync): the session sends the SYNC frames that advance its time")
@@ -123,15 +132,28 @@ def run(args) -> int:
     profile = load_profile(args.profile)
     options = options_from_args(args, args.program, args.program)
     out = args.out or default_out_dir("tune")
-    bus = open_bus(args, receive_own_messages=True)
-    try:
-        result = run_canopen_session(
-            bus, args.node_id, profile, options, out, interface_desc=describe(args),
-            lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet)
-    except (LinkError, SessionError) as exc:
-        raise JobError(str(exc)) from None
-    finally:
-        bus.shutdown()
+    if args.transport == "modbus":
+        from tools.runner import run_modbus_session
+
+        if args.lockstep:
+            raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
+                            "in realtime timing")
+        unit = args.unit if args.unit is not None else args.node_id
+        try:
+            result = run_modbus_session(args.host, args.port, unit, profile, options, out,
+                                        quiet=args.quiet)
+        except (LinkError, SessionError) as exc:
+            raise JobError(str(exc)) from None
+    else:
+        bus = open_bus(args, receive_own_messages=True)
+        try:
+            result = run_canopen_session(
+                bus, args.node_id, profile, options, out, interface_desc=describe(args),
+                lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet)
+        except (LinkError, SessionError) as exc:
+            raise JobError(str(exc)) from None
+        finally:
+            bus.shutdown()
     if args.json:
         print(json.dumps({"scenarios": [result]}, indent=2))
     elif not args.quiet:

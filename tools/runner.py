@@ -66,4 +66,30 @@ def run_canopen_session(
             trace.stop()
 
 
-__all__ = ["LinkError", "run_canopen_session", "default_out_dir", "TRACE_FORMATS"]
+def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
+                       options: SessionOptions, out_dir: Path, *, quiet: bool = False,
+                       stream=None) -> dict:
+    """One whole session over Modbus TCP (no CAN trace: the folder has no trace file)."""
+    from tools.link_modbus import ModbusLink
+
+    stream = stream or sys.stderr
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def progress(line: str) -> None:
+        if not quiet:
+            print(f"[{options.name}] {line}", file=stream, flush=True)
+
+    link = ModbusLink(host, port, unit, profile)
+    try:
+        ident = link.connect()
+        progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
+                 f"0x{ident.product_code:08X}")
+        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        result = session.run()
+        write_report(session, result)
+        return result
+    finally:
+        link.close()
+
+
+__all__ = ["LinkError", "run_canopen_session", "run_modbus_session", "default_out_dir", "TRACE_FORMATS"]
