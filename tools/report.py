@@ -47,10 +47,15 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return out
 
 
+# Shown digits: the drive's raw resolution (0.1 /s, 0.1 Hz, 0.1 ms, 0.01 ms, 1 %).
+_DIGITS = {"inertia_ratio_pct": 0, "trq_filt1": 2, "trq_filt2": 2, "stiffness": 0}
+
+
 def params_table(before: dict, after: dict) -> list[str]:
     rows = []
     for key, (label, unit) in PARAM_LABELS.items():
-        rows.append([f"{label} [{unit}]", _num(before.get(key)), _num(after.get(key))])
+        d = _DIGITS.get(key, 1)
+        rows.append([f"{label} [{unit}]", _num(before.get(key), d), _num(after.get(key), d)])
     return _table(["Parameter", "before", "after"], rows)
 
 
