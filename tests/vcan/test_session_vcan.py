@@ -40,8 +40,10 @@ HEARTBEAT = 0x703       # 0x700 + node
 LOG_PERIOD_S = 0.1      # 0x2F10:06 default, 100 ms
 SESSION_ARGS = ("--window", "50", "--poll", "2")
 # A session of two 50-sample windows plus its validation is a few hundred records of 100 ms,
-# tens of seconds of drive time; the guest may be many times slower than the host.
-SESSION_S = 600.0
+# tens of seconds of drive time (measured in the guest: emulate start, tune start and session
+# together 100 s).
+# The bound leaves a failing session room to fail here, with its output, before the VM's.
+SESSION_S = 240.0
 LOG_COLUMNS = ("seq", "t_s", "cmd_vel_mm_s", "act_vel_mm_s", "cmd_pos_mm", "act_pos_mm",
                "cmd_trq_pct", "act_trq_pct", "following_error_mm")
 
