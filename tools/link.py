@@ -10,11 +10,34 @@ implementation can follow without a second copy of the session.
 from __future__ import annotations
 
 import abc
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from tools.profile import DriveProfile, ParamMap
+
+
+# CiA 402 statusword decoding (mask, value), reference file.
+_SW_STATES = (
+    (0x4F, 0x00, "NOT READY TO SWITCH ON"),
+    (0x4F, 0x40, "SWITCH ON DISABLED"),
+    (0x6F, 0x21, "READY TO SWITCH ON"),
+    (0x6F, 0x23, "SWITCHED ON"),
+    (0x6F, 0x27, "OPERATION ENABLED"),
+    (0x6F, 0x07, "QUICK STOP ACTIVE"),
+    (0x4F, 0x0F, "FAULT REACTION ACTIVE"),
+    (0x4F, 0x08, "FAULT"),
+)
+FAULT_STATES = ("FAULT", "FAULT REACTION ACTIVE")
+
+
+def state_name(statusword: int) -> str:
+    """The CiA 402 state a statusword shows."""
+    for mask, value, name in _SW_STATES:
+        if statusword & mask == value:
+            return name
+    return f"UNKNOWN (0x{statusword:04X})"
 
 
 class LinkError(Exception):
@@ -70,12 +93,54 @@ class DriveLink(abc.ABC):
         ...
 
     @abc.abstractmethod
-    def enable(self) -> None:
+    def write_controlword(self, value: int) -> None:
+        """Write the CiA 402 controlword (0x6040)."""
         ...
 
-    @abc.abstractmethod
+    def prepare_enable(self) -> None:
+        """Transport-specific step before the CiA 402 walk (CANopen: NMT start)."""
+
+    def wait_state(self, wanted: str, timeout_s: float = 2.0) -> None:
+        """Poll the statusword until the drive shows ``wanted`` (drive time advances)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            sw = self.statusword()
+            if state_name(sw) == wanted:
+                return
+            if time.monotonic() > deadline:
+                raise LinkError(
+                    f"{self.description} did not reach {wanted} (statusword 0x{sw:04X}, "
+                    f"{state_name(sw)})")
+            self.advance(0.01)
+
+    def enable(self) -> None:
+        """Walk the CiA 402 state machine to OPERATION ENABLED (fault reset first if needed)."""
+        self.prepare_enable()
+        if state_name(self.statusword()) in FAULT_STATES:
+            self.fault_reset()
+        self.write_controlword(0x0006)        # shutdown
+        self.wait_state("READY TO SWITCH ON")
+        self.write_controlword(0x0007)        # switch on
+        self.wait_state("SWITCHED ON")
+        self.write_controlword(0x000F)        # enable operation
+        self.wait_state("OPERATION ENABLED")
+
     def disable(self) -> None:
-        ...
+        self.write_controlword(0x0006)        # shutdown: power stage off
+
+    def fault_reset(self) -> None:
+        """Rising edge of controlword bit 7."""
+        for cw in (0x0000, 0x0080, 0x0000):
+            self.write_controlword(cw)
+
+    def program_number(self, program: str) -> int:
+        """The profile's test-run program number for a name; LinkError when unknown."""
+        programs = self.profile.test_run["programs"]
+        if program not in programs:
+            raise LinkError(
+                f"the drive profile names no test-run program {program!r} "
+                f"(known: {', '.join(programs)})")
+        return int(programs[program])
 
     @abc.abstractmethod
     def start_program(self, program: str) -> None:
@@ -83,10 +148,6 @@ class DriveLink(abc.ABC):
 
     @abc.abstractmethod
     def statusword(self) -> int:
-        ...
-
-    @abc.abstractmethod
-    def fault_reset(self) -> None:
         ...
 
     @abc.abstractmethod

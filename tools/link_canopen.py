@@ -22,28 +22,8 @@ from protocol.sdo import SdoClient
 from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError
 from tools.profile import DriveProfile, ParamMap
 
-# CiA 402 statusword decoding (mask, value), reference file.
-_SW_STATES = (
-    (0x4F, 0x00, "NOT READY TO SWITCH ON"),
-    (0x4F, 0x40, "SWITCH ON DISABLED"),
-    (0x6F, 0x21, "READY TO SWITCH ON"),
-    (0x6F, 0x23, "SWITCHED ON"),
-    (0x6F, 0x27, "OPERATION ENABLED"),
-    (0x6F, 0x07, "QUICK STOP ACTIVE"),
-    (0x4F, 0x0F, "FAULT REACTION ACTIVE"),
-    (0x4F, 0x08, "FAULT"),
-)
-
-
 def _seq(raw: int) -> int:
     return -1 if raw == 0xFFFF_FFFF else int(raw)
-
-
-def state_name(statusword: int) -> str:
-    for mask, value, name in _SW_STATES:
-        if statusword & mask == value:
-            return name
-    return f"UNKNOWN (0x{statusword:04X})"
 
 
 _DT = {
@@ -257,48 +237,16 @@ class CanopenLink(DriveLink):
     def statusword(self) -> int:
         return int(self._read(0x6041, 0, DataType.UNSIGNED16))
 
-    def _controlword(self, value: int) -> None:
+    def write_controlword(self, value: int) -> None:
         self._write(0x6040, 0, value, DataType.UNSIGNED16)
 
-    def _wait_state(self, wanted: str, timeout_s: float = 2.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            sw = self.statusword()
-            if state_name(sw) == wanted:
-                return
-            if time.monotonic() > deadline:
-                raise LinkError(
-                    f"{self.description} did not reach {wanted} (statusword 0x{sw:04X}, "
-                    f"{state_name(sw)})")
-            self.advance(0.01)
-
-    def fault_reset(self) -> None:
-        self._controlword(0x0000)
-        self._controlword(0x0080)
-        self._controlword(0x0000)
-
-    def enable(self) -> None:
+    def prepare_enable(self) -> None:
         self._send(nmt_cobid(), bytes([0x01, self.node_id]))  # NMT start: OPERATIONAL
-        if state_name(self.statusword()) in ("FAULT", "FAULT REACTION ACTIVE"):
-            self.fault_reset()
-        self._controlword(0x0006)
-        self._wait_state("READY TO SWITCH ON")
-        self._controlword(0x0007)
-        self._wait_state("SWITCHED ON")
-        self._controlword(0x000F)
-        self._wait_state("OPERATION ENABLED")
-
-    def disable(self) -> None:
-        self._controlword(0x0006)
 
     def start_program(self, program: str) -> None:
         tr = self.profile.test_run
-        number = tr["programs"].get(program)
-        if number is None:
-            raise LinkError(
-                f"the drive profile names no test-run program {program!r} "
-                f"(known: {', '.join(tr['programs'])})")
-        self._write(tr["index"], tr["program_subindex"], int(number), DataType.UNSIGNED8)
+        self._write(tr["index"], tr["program_subindex"], self.program_number(program),
+                    DataType.UNSIGNED8)
         self._write(0x6060, 0, int(tr["mode_of_operation"]), DataType.INTEGER8)
 
     # -- time -------------------------------------------------------------------------------

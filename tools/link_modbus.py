@@ -33,7 +33,6 @@ from drive_emulator.modbus_map import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG
                                        RegisterDef, RegisterMap, Table, bytes_from_registers,
                                        registers_from_value, value_from_registers)
 from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError
-from tools.link_canopen import state_name
 from tools.profile import DriveProfile, ParamMap
 
 _EMPTY_LOG = 0xFFFFFFFF  # newest/oldest seq of an empty log (0x2F10:03/04)
@@ -268,42 +267,12 @@ class ModbusLink(DriveLink):
     def statusword(self) -> int:
         return self._read(self._statusword)
 
-    def _wait_state(self, wanted: str, timeout_s: float = 2.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            sw = self.statusword()
-            if state_name(sw) == wanted:
-                return
-            if time.monotonic() > deadline:
-                raise LinkError(f"{self.description} did not reach {wanted} (statusword "
-                                f"0x{sw:04X}, {state_name(sw)})")
-            self.advance(0.01)
-
-    def fault_reset(self) -> None:
-        for cw in (0x0000, 0x0080, 0x0000):
-            self._write(self._controlword, cw)
-
-    def enable(self) -> None:
-        if state_name(self.statusword()) in ("FAULT", "FAULT REACTION ACTIVE"):
-            self.fault_reset()
-        self._write(self._controlword, 0x0006)
-        self._wait_state("READY TO SWITCH ON")
-        self._write(self._controlword, 0x0007)
-        self._wait_state("SWITCHED ON")
-        self._write(self._controlword, 0x000F)
-        self._wait_state("OPERATION ENABLED")
-
-    def disable(self) -> None:
-        self._write(self._controlword, 0x0006)
+    def write_controlword(self, value: int) -> None:
+        self._write(self._controlword, value)
 
     def start_program(self, program: str) -> None:
         tr = self.profile.test_run
-        number = tr["programs"].get(program)
-        if number is None:
-            raise LinkError(
-                f"the drive profile names no test-run program {program!r} "
-                f"(known: {', '.join(tr['programs'])})")
-        self._write(self._program, int(number))
+        self._write(self._program, self.program_number(program))
         self._write(self._mode, int(tr["mode_of_operation"]))
 
     # -- time --------------------------------------------------------------------------------

@@ -35,7 +35,7 @@ from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
 from tools.atomic import atomic_write_json, atomic_write_text
 from tools.link import ApplyError, DriveLink, DriveLost, LinkError
-from tools.link_canopen import state_name
+from tools.link import FAULT_STATES, state_name
 from tools.logtable import COLUMNS, records_to_columns
 from tools.profile import LOGICAL_PARAMS, DriveProfile
 
@@ -237,7 +237,7 @@ class TuningSession:
 
     def _check_fault(self) -> None:
         sw = self.link.statusword()
-        if state_name(sw) in ("FAULT", "FAULT REACTION ACTIVE"):
+        if state_name(sw) in FAULT_STATES:
             raise _DriveFault(sw)
 
     # -- the session ---------------------------------------------------------------------------

@@ -14,7 +14,8 @@ import pytest
 
 from drive_emulator.device import DriveEmulator
 from drive_emulator.modbus_server import start_drive_modbus_server
-from tools.link_canopen import CanopenLink, state_name
+from tools.link import state_name
+from tools.link_canopen import CanopenLink
 from tools.link_modbus import ModbusLink
 from tools.profile import DriveProfile
 
