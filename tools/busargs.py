@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
-
-import can
+from typing import TYPE_CHECKING
 
 from tools.cli import UserError
+
+if TYPE_CHECKING:
+    import can
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None = 1) -> None:
@@ -36,7 +38,9 @@ def describe(args: argparse.Namespace) -> str:
     return f"{iface}:{args.channel}" if args.channel else iface
 
 
-def open_bus(args: argparse.Namespace, **extra) -> can.BusABC:
+def open_bus(args: argparse.Namespace, **extra) -> "can.BusABC":
+    import can
+
     kwargs = {k: getattr(args, k) for k in ("interface", "channel", "bitrate")
               if getattr(args, k, None) is not None}
     kwargs.update(extra)

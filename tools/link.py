@@ -90,6 +90,8 @@ class DriveLink(abc.ABC):
 
     @abc.abstractmethod
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
+        """Records from ``from_seq`` on: at most ``max_count`` requested, but a transport whose
+        one transfer carries more (a drive that logged on meanwhile) returns them all."""
         ...
 
     @abc.abstractmethod

@@ -231,7 +231,9 @@ class CanopenLink(DriveLink):
                     else self._sdo.upload(lg["index"], lg["records_subindex"]))
         except SdoTimeoutError:
             raise DriveLost(f"no answer from {self.description} (log upload timed out)") from None
-        return decode_records(data)[:max_count]
+        # Every record of the upload is returned, also beyond max_count: a drive that logged
+        # more since the caller read the newest seq sends them, and dropping them would lose them.
+        return decode_records(data)
 
     # -- CiA 402 ----------------------------------------------------------------------------
     def statusword(self) -> int:

@@ -167,18 +167,10 @@ def test_candump_recording_of_the_session_exports_the_same_records_as_its_log_cs
     assert rc == 0, export.describe()
     from_candump = _read_csv(exported)
     own = _read_csv(session["out"] / "log.csv")
-    # Every record of log.csv, value for value and in the same order, from the first one.
+    # Every record the session read (log.csv) and no other: the recording's log uploads are the
+    # session's own, value for value and in the same order.
     assert len(own) > 0
-    assert from_candump[:len(own)] == own
-    # The recording may hold a few newer records at the end, and only there: against a
-    # real-time drive, the session reads the newest seq, then uploads the log from its next
-    # seq; records the drive appended in between travel in that upload but are cut off by
-    # CanopenLink.read_log (max_count) and only read again by the next fetch, of which the
-    # last one has none. Measured: one extra record (695, after log.csv's 478..694).
-    extra = from_candump[len(own):]
-    last = own[-1][0]
-    assert [r[0] for r in extra] == list(range(last + 1, last + 1 + len(extra)))
-    assert len(extra) <= 200      # at most one upload's worth (0x2F10:05 upper limit)
+    assert from_candump == own
 
 
 def test_cansend_sdo_upload_of_vendor_id_is_answered_with_expected_bytes(drive, candump, bus):
