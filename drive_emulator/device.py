@@ -255,7 +255,8 @@ class DriveEmulator:
 
     def __init__(self, bus: can.BusABC, node_id: int = 1, plant: Plant | None = None,
                  timing: str = "sync", seed: int | None = 1,
-                 params_file: str | Path | None = None, log_period_ms: int = 100) -> None:
+                 params_file: str | Path | None = None, log_period_ms: int = 100,
+                 speed: float = 1.0) -> None:
         try:
             self.node_id = check_node_id(node_id)
         except NodeIdError as exc:
@@ -266,8 +267,12 @@ class DriveEmulator:
         if isinstance(log_period_ms, bool) or not isinstance(log_period_ms, int) \
                 or not 1 <= log_period_ms <= 1000:
             raise DeviceConfigError(f"log period must be 1..1000 ms (got {log_period_ms!r})")
+        if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
+                or not 0.01 <= speed <= 1000.0:
+            raise DeviceConfigError(f"speed must be 0.01..1000 x real time (got {speed!r})")
         self.bus = bus
         self.timing = timing
+        self.speed = float(speed)  # realtime timing: simulated seconds per wall second
         self.plant = Plant.default() if plant is None else plant
         self.params_file = None if params_file is None else Path(params_file)
         self.counters = DeviceCounters()
@@ -391,8 +396,8 @@ class DriveEmulator:
             self._wall_tasks()
 
     def _run_realtime(self) -> None:
-        dt = self.axis.servo_dt_s
-        t0 = time.monotonic() - self.axis.t_s
+        dt = self.axis.servo_dt_s / self.speed    # wall seconds per servo step
+        t0 = time.monotonic() - self.axis.t_s / self.speed
         while not self._stop_event.is_set():
             due = int((time.monotonic() - t0) / dt) - self.axis.steps
             if due > 0:

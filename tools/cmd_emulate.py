@@ -50,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timing", choices=TIMING_MODES, default="realtime",
                    help="simulation timing (default realtime)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the disturbances")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="realtime timing: simulated seconds per wall-clock second "
+                        "(default 1 = real time; e.g. 20 for a faster test bench)")
     p.add_argument("--modbus", metavar="HOST:PORT", default=None,
                    help="also serve the drive over Modbus TCP at HOST:PORT (e.g. "
                         "127.0.0.1:5020; ':5020' binds 127.0.0.1); unit id = node id")
@@ -104,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             emulator = DriveEmulator(bus, node_id=node_id, plant=plant, timing=args.timing,
-                                     seed=args.seed, params_file=args.params)
+                                     seed=args.seed, params_file=args.params,
+                                     speed=args.speed)
         except DeviceConfigError as exc:
             raise UserError(str(exc)) from None
         stop = threading.Event()
@@ -121,7 +125,9 @@ def run(args: argparse.Namespace) -> int:
                     raise UserError(f"--modbus {args.modbus!r}: cannot serve there ({exc})") \
                         from None
             print(f"servotune emulate: node {node_id} on {args.interface}:{args.channel}, "
-                  f"timing {args.timing}, seed {args.seed}"
+                  f"timing {args.timing}"
+                  + (f" x{args.speed:g}" if args.timing == "realtime" and args.speed != 1 else "")
+                  + f", seed {args.seed}"
                   + (f", params {args.params}" if args.params else "")
                   + (f", Modbus TCP {modbus.host}:{modbus.port} unit {node_id}" if modbus else "")
                   + " (Ctrl-C to stop)", flush=True)

@@ -48,6 +48,10 @@ class DriveLost(LinkError):
     """The drive stopped answering (heartbeat lost or SDO timeouts)."""
 
 
+class LogOverrun(LinkError):
+    """The drive overwrote log records before they were read (a reader slower than the log)."""
+
+
 class ApplyError(LinkError):
     """A parameter set could not be applied (refused write, read-back mismatch)."""
 

@@ -19,7 +19,7 @@ from protocol.cobid import heartbeat_cobid, nmt_cobid, sync_cobid
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
 from protocol.od import DataType
 from protocol.sdo import SdoClient
-from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError
+from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profile import DriveProfile, ParamMap
 
 def _seq(raw: int) -> int:
@@ -225,12 +225,18 @@ class CanopenLink(DriveLink):
 
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
         lg = self.profile.log
-        self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
         try:
+            self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
             data = (self._sdo.upload_block(lg["index"], lg["records_subindex"]) if self._block
                     else self._sdo.upload(lg["index"], lg["records_subindex"]))
         except SdoTimeoutError:
             raise DriveLost(f"no answer from {self.description} (log upload timed out)") from None
+        except SdoAbortError as exc:
+            if exc.code in (0x08000020, 0x06090032):  # overwritten before it was read
+                raise LogOverrun(f"{self.description}: log record {from_seq} was overwritten "
+                                 f"before it was read ({exc.meaning})") from None
+            raise LinkError(f"{self.description} refused the log read: abort "
+                            f"0x{exc.code:08X} ({exc.meaning})") from None
         # Every record of the upload is returned, also beyond max_count: a drive that logged
         # more since the caller read the newest seq sends them, and dropping them would lose them.
         return decode_records(data)

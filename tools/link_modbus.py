@@ -32,7 +32,7 @@ from drive_emulator.log import decode_records
 from drive_emulator.modbus_map import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG_WINDOW_RECORDS,
                                        RegisterDef, RegisterMap, Table, bytes_from_registers,
                                        registers_from_value, value_from_registers)
-from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError
+from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profile import DriveProfile, ParamMap
 
 _EMPTY_LOG = 0xFFFFFFFF  # newest/oldest seq of an empty log (0x2F10:03/04)
@@ -246,13 +246,25 @@ class ModbusLink(DriveLink):
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
         """Up to ``max_count`` records from ``from_seq``: one position write, then window reads
         until ``max_count`` records or an empty reply."""
-        self._write(self._read_seq, int(from_seq))
+        try:
+            self._write(self._read_seq, int(from_seq))
+        except RegisterRefused as exc:
+            if exc.exception_code == 0x03:          # below the oldest record held
+                raise LogOverrun(f"{self.description}: log record {from_seq} was overwritten "
+                                 "before it was read") from None
+            raise
         chunks: list[bytes] = []
         remaining = int(max_count)
         while remaining > 0:
             k = min(LOG_WINDOW_RECORDS, remaining)
-            regs = self._read_regs(Table.INPUT, LOG_WINDOW_ADDRESS, 1 + k * LOG_RECORD_WORDS,
-                                   "reading the log window")
+            try:
+                regs = self._read_regs(Table.INPUT, LOG_WINDOW_ADDRESS,
+                                       1 + k * LOG_RECORD_WORDS, "reading the log window")
+            except RegisterRefused as exc:
+                if exc.exception_code == 0x04:      # the read position was overwritten
+                    raise LogOverrun(f"{self.description}: log records were overwritten "
+                                     "before they were read") from None
+                raise
             n = regs[0]
             if n == 0:
                 break

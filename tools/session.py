@@ -34,7 +34,7 @@ from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
 from tools.atomic import atomic_write_json, atomic_write_text
-from tools.link import ApplyError, DriveLink, DriveLost, LinkError
+from tools.link import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
 from tools.link import FAULT_STATES, state_name
 from tools.logtable import COLUMNS, records_to_columns
 from tools.profile import LOGICAL_PARAMS, DriveProfile
@@ -200,23 +200,33 @@ class TuningSession:
                 [str(int(a[i])) if c == "seq" else repr(float(a[i])) for c, a in zip(COLUMNS, arrays)])
 
     def _fetch(self) -> np.ndarray:
-        """All records newer than the last one read; counts gaps as lost records."""
-        oldest, newest = self.link.log_bounds()
-        if newest < self._next_seq:
-            return np.zeros(0, dtype=LOG_DTYPE)
-        if self._next_seq < oldest:
-            self.lost_records += oldest - self._next_seq
-            self._next_seq = oldest
+        """All records newer than the last one read; counts gaps as lost records.
+
+        A drive that overwrites records before they are read (its log ring is faster than
+        the link) costs those records, counted in ``lost_records``; the session goes on from
+        the oldest record the drive still holds.
+        """
         chunks = []
-        while self._next_seq <= newest:
-            recs = self.link.read_log(self._next_seq, newest - self._next_seq + 1)
-            if len(recs) == 0:
+        for _attempt in range(6):
+            try:
+                oldest, newest = self.link.log_bounds()
+                if newest < self._next_seq:
+                    break
+                if self._next_seq < oldest:
+                    self.lost_records += oldest - self._next_seq
+                    self._next_seq = oldest
+                while self._next_seq <= newest:
+                    recs = self.link.read_log(self._next_seq, newest - self._next_seq + 1)
+                    if len(recs) == 0:
+                        break
+                    first = int(recs["seq"][0])
+                    if first > self._next_seq:
+                        self.lost_records += first - self._next_seq
+                    chunks.append(recs)
+                    self._next_seq = int(recs["seq"][-1]) + 1
                 break
-            first = int(recs["seq"][0])
-            if first > self._next_seq:
-                self.lost_records += first - self._next_seq
-            chunks.append(recs)
-            self._next_seq = int(recs["seq"][-1]) + 1
+            except LogOverrun:
+                continue  # re-read the bounds: the gap is counted above
         if not chunks:
             return np.zeros(0, dtype=LOG_DTYPE)
         recs = np.concatenate(chunks)

@@ -1,10 +1,10 @@
 """The whole tuning session over Modbus gives a result of the same quality as over CANopen.
 
 Same plant (the embedded default), same seed, same session options; one session through
-ModbusLink, one through CanopenLink, each on a fresh emulated drive. The drive runs in "free"
-timing (its own clock, as fast as the machine allows) so a session takes seconds instead of
-the minutes of realtime timing; for the links that is a drive with its own time, as a real one
-(neither link drives its clock). The final MAE of the two sessions are compared with a margin,
+ModbusLink, one through CanopenLink, each on a fresh emulated drive. The drive runs in realtime
+timing sped up 40 times (its own clock, paced, so a session takes seconds instead of the minutes
+of real time, and no link is outrun as by "free" timing on a loaded machine); for the links that
+is a drive with its own time, as a real one (neither link drives its clock). The final MAE of the two sessions are compared with a margin,
 because when the parameter sets land in drive time depends on the machine's load.
 """
 
@@ -23,14 +23,17 @@ from tools.profile import DriveProfile
 from tools.session import SessionOptions, TuningSession
 
 NODE = 1
-OPTIONS = dict(max_windows=4, window=200, poll_s=0.2)
+# Realtime timing sped up: the drive's own clock, 40 simulated s per wall s (a session takes
+# seconds), but paced, so a link is never outrun by a drive that runs as fast as the CPU allows.
+SPEED = 40.0
+OPTIONS = dict(max_windows=4, window=200, poll_s=0.2)  # wall s between reads
 
 
 def _session(kind: str, out_dir) -> dict:
     channel = f"session-{kind}-{uuid.uuid4().hex}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel)
-    drive = DriveEmulator(drive_bus, NODE, timing="free", seed=1).start()
+    drive = DriveEmulator(drive_bus, NODE, timing="realtime", speed=SPEED, seed=1).start()
     handle = start_drive_modbus_server(drive, "127.0.0.1", 0)
     profile = DriveProfile.default()
     if kind == "modbus":

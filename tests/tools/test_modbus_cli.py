@@ -28,7 +28,8 @@ def _servotune(*args: str, **kw) -> subprocess.Popen:
 def test_tune_over_modbus_against_an_emulator_in_another_process(tmp_path):
     port = _free_port()
     emu = _servotune("emulate", "--interface", "virtual", "--channel", f"mb-{port}",
-                     "--node-id", "4", "--timing", "free", "--modbus", f"127.0.0.1:{port}")
+                     "--node-id", "4", "--timing", "realtime", "--speed", "40",
+                     "--modbus", f"127.0.0.1:{port}")
     try:
         first = emu.stdout.readline()
         assert f"Modbus TCP 127.0.0.1:{port} unit 4" in first, first
