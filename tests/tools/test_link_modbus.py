@@ -12,7 +12,7 @@ import dataclasses
 import pytest
 
 from tests.drive_emulator.test_modbus_fixtures import NODE, FakeDrive, drive_like_od, served
-from tools.link import ApplyError, DriveLost, LinkError
+from tools.link import ApplyError, DriveLost, LinkError, LogOverrun
 from tools.link_modbus import ModbusLink
 from tools.profile import DriveProfile
 
@@ -102,15 +102,17 @@ def test_read_log_with_a_small_drive_chunk_still_reads_everything(drive):
     assert list(drive.link.read_log(0, 50)["seq"]) == list(range(11))
 
 
-def test_read_log_of_overwritten_records_raises_link_error(profile):
+def test_read_log_of_overwritten_records_raises_log_overrun(profile):
     od = drive_like_od()
     fake = FakeDrive(od, log_capacity=10)
     with served(od, lock=fake.lock) as handle:
         link = ModbusLink("127.0.0.1", handle.port, NODE, profile, retries=0)
         link.connect()
         fake.append_records(25)
-        with pytest.raises(LinkError, match="exception 03"):
-            link.read_log(2, 5)  # the position write is refused: below the oldest record
+        # the position write is refused with exception 03 (below the oldest record held),
+        # which the link reports as the overrun it is
+        with pytest.raises(LogOverrun, match="log record 2 was overwritten"):
+            link.read_log(2, 5)
         link.close()
 
 

@@ -327,3 +327,39 @@ def test_session_never_leaves_a_good_plant_worse(tmp_path, ratio, resonance):
         assert result["params_after"] == result["params_before"]
     else:
         assert result["after"]["mae_vel"] <= result["before"]["mae_vel"] + 0.5
+
+
+def test_log_overrun_costs_the_overwritten_records_and_the_session_goes_on(tmp_path):
+    # A 1 ms log period fills the drive's 20,000-record ring in 20 s of drive time: after 25 s,
+    # records 0..~4,999 are gone. The link reports the overrun; the session's fetch counts
+    # the lost records and reads on from the oldest record held.
+    from tools.link import LogOverrun
+    from tools.link_canopen import CanopenLink
+    from tools.session import TuningSession
+
+    channel = f"e2e-{uuid.uuid4().hex}"
+    drive_bus = can.Bus(interface="virtual", channel=channel)
+    master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+    emu = DriveEmulator(drive_bus, node_id=1, timing="sync", seed=1, log_period_ms=1)
+    emu.start()
+    link = CanopenLink(master_bus, 1, DriveProfile.default(), lockstep=True)
+    try:
+        link.connect()
+        link.advance(25.0)
+        oldest, newest = link.log_bounds()
+        assert oldest > 0 and newest - oldest + 1 == 20000
+        with pytest.raises(LogOverrun, match="overwritten"):
+            link.read_log(0, 10)
+        session = TuningSession(link, DriveProfile.default(), SessionOptions(), tmp_path / "s")
+        session.out.mkdir(parents=True)
+        session._open_log()
+        recs = session._fetch()
+        assert session.lost_records >= oldest
+        assert int(recs["seq"][0]) == session.lost_records
+        assert np.all(np.diff(recs["seq"].astype(np.int64)) == 1)
+        assert int(recs["seq"][-1]) >= newest
+    finally:
+        link.close()
+        emu.stop()
+        master_bus.shutdown()
+        drive_bus.shutdown()
