@@ -52,8 +52,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -66,6 +64,7 @@ from protocol.cobid import (check_node_id, emcy_cobid, heartbeat_cobid, sdo_rx_c
                             sdo_tx_cobid)
 from protocol.emcy import EmcyCode, ErrorRegister, build_emcy
 from protocol.errors import FrameError, NodeIdError, SdoAbortCode, SdoAbortError
+from protocol.fileio import atomic_write_text
 from protocol.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from protocol.nmt import NmtCommand, NmtSlave, NmtState, build_heartbeat, parse_heartbeat
 from protocol.od import ObjectDictionary
@@ -168,22 +167,6 @@ class _ProfileGenerator:
         self.pos = new
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def read_params_file(path: str | Path) -> dict[int, int]:
     """Raw parameter values from a --params JSON file; missing file -> {}.
 
@@ -228,7 +211,7 @@ def write_params_file(path: str | Path, raw: dict[int, int]) -> None:
     """Store raw parameter values atomically (temp file + os.replace)."""
     doc = {"format": PARAMS_FILE_FORMAT, "version": 1,
            "parameters": {f"0x{i:04X}": int(raw[i]) for i in sorted(raw)}}
-    _atomic_write_text(Path(path), json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(Path(path), json.dumps(doc, indent=2) + "\n")
 
 
 @dataclasses.dataclass(slots=True)

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import tempfile
 
+from protocol.fileio import atomic_write_text
 from protocol.od import Access, DataType, ObjectDictionary, ObjectType, OdEntry
 
 _SIGNED = {DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32}
@@ -123,22 +123,8 @@ def export_eds(od: ObjectDictionary, *, node_id: int | None = None,
 
 def write_eds(path: str | os.PathLike, od: ObjectDictionary, **kwargs) -> None:
     """Write :func:`export_eds` text to ``path`` atomically (temporary file + rename)."""
-    text = export_eds(od, **kwargs)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".eds-", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", errors="replace", newline="\r\n") as fh:
-            fh.write(text)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, export_eds(od, **kwargs) + "\n", encoding="ascii",
+                      errors="replace", newline="\r\n")
 
 
 __all__ = ["export_eds", "write_eds", "format_value", "Access"]
