@@ -14,10 +14,10 @@ from canopen.profiles.p402 import State402
 
 from drive_emulator import DriveEmulator
 from drive_emulator.device import State
-from protocol.canbus import CanPort
 from protocol.errors import SdoAbortError
 from protocol.od import DataType
-from protocol.sdo import SdoClient
+
+from .rigs import sdo_rig
 
 NODE = 11
 U16, U32, I8, I16, I32 = (DataType.UNSIGNED16, DataType.UNSIGNED32, DataType.INTEGER8,
@@ -57,29 +57,7 @@ def offline():
 
 @pytest.fixture
 def rig():
-    made = []
-
-    def make(**kwargs):
-        channel = f"cia402-{next(_channels)}"
-        device_bus = can.Bus(interface="virtual", channel=channel)
-        emulator = DriveEmulator(device_bus, node_id=NODE, timing="sync", **kwargs).start()
-        master_bus = can.Bus(interface="virtual", channel=channel)
-        port = CanPort(master_bus)
-        sdo = SdoClient(port, NODE, timeout=2.0)
-        made.append((emulator, device_bus, port, master_bus))
-
-        def syncs(n: int) -> None:
-            for _ in range(n):
-                port.send(0x080, b"")
-            sdo.read(0x6041, 0, U16)           # returns after the SYNCs were simulated
-        return emulator, sdo, syncs
-
-    yield make
-    for emulator, device_bus, port, master_bus in made:
-        emulator.stop()
-        port.close()
-        master_bus.shutdown()
-        device_bus.shutdown()
+    yield from sdo_rig(NODE, "cia402")
 
 
 def test_statusword_shows_each_state_of_the_standard_walk(offline):

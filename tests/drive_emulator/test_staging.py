@@ -6,7 +6,6 @@ units of that table (0.1 /s, 0.1 Hz, ...), worked out by hand.
 
 from __future__ import annotations
 
-import itertools
 import json
 
 import can
@@ -14,16 +13,15 @@ import pytest
 
 from drive_emulator import DeviceConfigError, DriveEmulator
 from drive_emulator.params import DriveParams
-from protocol.canbus import CanPort
 from protocol.errors import SdoAbortError
 from protocol.od import DataType
-from protocol.sdo import SdoClient
+
+from .rigs import sdo_rig
 
 NODE = 9
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 STAGING = 0x3FFF
 SAVE, LOAD = 0x65766173, 0x64616F6C
-_channels = itertools.count()
 
 # raw writes of one new set and the engineering values they mean (raw * unit, by hand)
 NEW_RAW = {0x3100: 800, 0x3101: 1200, 0x3102: 300, 0x3104: 80, 0x3110: 500}
@@ -33,28 +31,7 @@ NEW_FIELDS = {"pos_gain1_per_s": 80.0, "spd_gain1_hz": 120.0, "spd_int1_ms": 30.
 
 @pytest.fixture
 def rig():
-    made = []
-
-    def make(**kwargs):
-        channel = f"staging-{next(_channels)}"
-        device_bus = can.Bus(interface="virtual", channel=channel)
-        emulator = DriveEmulator(device_bus, node_id=NODE, timing="sync", **kwargs).start()
-        master_bus = can.Bus(interface="virtual", channel=channel)
-        port = CanPort(master_bus)
-        sdo = SdoClient(port, NODE, timeout=2.0)
-        made.append((emulator, device_bus, port, master_bus))
-
-        def syncs(n: int) -> None:
-            for _ in range(n):
-                port.send(0x080, b"")
-        return emulator, sdo, syncs
-
-    yield make
-    for emulator, device_bus, port, master_bus in made:
-        emulator.stop()
-        port.close()
-        master_bus.shutdown()
-        device_bus.shutdown()
+    yield from sdo_rig(NODE, "staging")
 
 
 def fields(p: DriveParams) -> dict[str, float]:
