@@ -122,6 +122,29 @@ class CanopenLink(DriveLink):
                 f"no answer from {self.description} (SDO download 0x{index:04X}:{sub:02X} timed out)"
             ) from None
 
+    # -- any object (identification, the drive's scope) -----------------------------------
+    def read_object(self, index: int, sub: int, dt: DataType):
+        """SDO read of one object; DriveLost on timeout, SdoAbortError when the drive refuses."""
+        return self._read(index, sub, dt)
+
+    def write_object(self, index: int, sub: int, value, dt: DataType) -> None:
+        """SDO write of one object; DriveLost on timeout, SdoAbortError when the drive refuses."""
+        self._write(index, sub, value, dt)
+
+    def upload_domain(self, index: int, sub: int) -> bytes:
+        """Upload a DOMAIN (block upload unless the link was made with block_upload=False)."""
+        try:
+            return (self._sdo.upload_block(index, sub) if self._block
+                    else self._sdo.upload(index, sub))
+        except SdoTimeoutError:
+            raise DriveLost(f"no answer from {self.description} (upload of 0x{index:04X}:"
+                            f"{sub:02X} timed out)") from None
+
+    @property
+    def lockstep(self) -> bool:
+        """True when drive time advances only by this link's SYNC frames (sync timing)."""
+        return self._lockstep
+
     # -- connection -------------------------------------------------------------------------
     def connect(self) -> Identity:
         """Find the drive, read its identity, set up both heartbeats. Raises LinkError."""

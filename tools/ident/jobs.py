@@ -1,0 +1,93 @@
+"""Issue 7's jobs on a real or emulated drive: identify over CANopen, optimize on the model.
+
+Each job writes its files into an output folder atomically and returns its document:
+
+identify   sweep with the drive's generator and trace -> model.json, bode.png
+optimize   Fibonacci tuning + Ziegler-Nichols + heuristic on model.json -> gains.json,
+           tuning_rounds.png
+
+The drive is left as found: the generator is stopped and the power stage switched off after the
+sweep, also when the sweep fails or is interrupted.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+from protocol.errors import ProtocolError
+from protocol.od import DataType
+from tools.atomic import atomic_write_json
+from tools.ident import IdentError
+from tools.ident.model import DriveSettings, identify_document, save_model
+from tools.ident.optimize import TuneConfig
+from tools.ident.pipeline import SweepConfig
+from tools.ident.simulate import PlantModel
+from tools.ident.sweep_canopen import GEN_INDEX, prepare_drive, sweep_over_canopen
+from tools.ident.tffit import Datasheet, TfFit
+from tools.link import LinkError
+
+__all__ = ["identify_job", "optimize_job"]
+
+Progress = Callable[[str], None]
+
+
+def _stop_drive(link) -> None:
+    for action in (lambda: link.write_object(GEN_INDEX, 4, 0, DataType.UNSIGNED8),
+                   lambda: link.write_object(0x60FF, 0, 0, DataType.INTEGER32),
+                   link.disable):
+        try:
+            action()
+        except (LinkError, ProtocolError, OSError):
+            pass                  # the drive is gone or refuses: nothing more to do from here
+
+
+def identify_job(link, out_dir: Path, cfg: SweepConfig, datasheet: Datasheet,
+                 settings: DriveSettings, *, trace_rate_hz: int | None = None,
+                 progress: Progress = lambda line: None) -> dict:
+    """Sweep the drive behind ``link`` (connected), fit, write model.json and bode.png."""
+    from tools.ident import plots
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    wall0 = time.perf_counter()
+    try:
+        prepare_drive(link)
+        progress(f"{link.description} in OPERATION ENABLED, velocity mode: sweeping "
+                 f"{cfg.f_min_hz:g}-{cfg.f_max_hz:g} Hz, {cfg.count} frequencies, "
+                 f"{cfg.amplitude_radps:g} rad/s")
+        sw, figures = sweep_over_canopen(link, cfg, trace_rate_hz, progress)
+    finally:
+        _stop_drive(link)
+    doc = identify_document(sw, datasheet, settings, figures)
+    doc["drive"] = {"description": link.description}
+    doc["wall_s"] = time.perf_counter() - wall0
+    save_model(out_dir / "model.json", doc)
+    fit = TfFit(tuple(doc["model"]["num"]), tuple(doc["model"]["den"]),
+                doc["fit"]["sk_iterations"], doc["fit"]["gn_iterations"],
+                doc["fit"]["rel_rms_error"])
+    plots.bode(out_dir / "bode.png", sw.freq_hz, sw.response, fit)
+    doc["files"] = [str(out_dir / "model.json"), str(out_dir / "bode.png")]
+    return doc
+
+
+def optimize_job(plant: PlantModel, out_dir: Path, cfg: TuneConfig = TuneConfig(),
+                 trajectories=None, progress: Progress = lambda line: None) -> dict:
+    """Tune on the identified model; write gains.json and tuning_rounds.png."""
+    from tools.ident import plots
+    from tools.ident.flow import optimize_document
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    wall0 = time.perf_counter()
+    progress("Fibonacci search of Kp, then Kd, then Kaff on the identified model")
+    try:
+        doc, tuned = optimize_document(plant, cfg, trajectories)
+    except (ValueError, ArithmeticError) as exc:
+        raise IdentError(f"the tuning failed on this model ({exc})") from None
+    doc["kind"] = "servotune.gains"
+    doc["wall_s"] = time.perf_counter() - wall0
+    atomic_write_json(out_dir / "gains.json", doc)
+    plots.tuning_rounds(out_dir / "tuning_rounds.png", tuned)
+    doc["files"] = [str(out_dir / "gains.json"), str(out_dir / "tuning_rounds.png")]
+    progress(f"{tuned.evaluations} cost evaluations, cost {tuned.cost_rad2:.3e} rad^2")
+    return doc
