@@ -1,0 +1,266 @@
+"""The cyclic CSV runtime (tools.cyclic) against the emulated drive on python-can's virtual bus.
+
+The drive runs in sync timing (each SYNC advances it by 0x1006), so every run is deterministic.
+Expected values come from outside the runtime: the `canopen` library reads the drive's PDO
+set-up, a separate listener bus sees the frames, the RPDO values are converted by hand, the
+commands are recomputed by firmware_py.pdff.pdff_reference from the positions in the TPDOs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from drive_emulator import DriveEmulator
+from drive_emulator.device import State
+from firmware_py.pdff import PdffError, pdff_reference
+from tools.cyclic import BlockStopped, CyclicCsvRuntime, GainError
+from tools.ident.simulate import Gains, Trajectory, move_345
+from tools.link import DriveLost
+
+NODE = 3
+LEAD_MM = 20.0                    # the default plant's screw lead (the drive has no 0x6092 yet)
+FEED_UM = LEAD_MM * 1000.0
+SYNC_ID, TPDO4_ID, RPDO3_ID = 0x080, 0x480 + NODE, 0x400 + NODE
+MASTER_IDS = {0x000, 0x080, 0x200 + NODE, 0x300 + NODE, 0x400 + NODE, 0x500 + NODE, 0x600 + NODE}
+MODERATE = Gains(kp_per_s=40.0, kd=0.1, kaff_s=0.01)   # stable on the default plant
+_channels = itertools.count()
+
+
+class Rig:
+    """An emulated drive, the runtime's bus and a listener bus on one fresh virtual channel."""
+
+    def __init__(self, timing: str = "sync", plant=None) -> None:
+        self.channel = f"cyclic-{next(_channels)}"
+        self.drive_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.emulator = DriveEmulator(self.drive_bus, node_id=NODE, timing=timing, plant=plant)
+        self.master_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.listen_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.emulator.start()
+
+    def runtime(self, **kwargs) -> CyclicCsvRuntime:
+        kwargs.setdefault("interface_desc", f"virtual:{self.channel}")
+        return CyclicCsvRuntime(self.master_bus, NODE, **kwargs)
+
+    def frames(self) -> list[tuple[int, bytes]]:
+        """Every frame the listener received since the last call."""
+        out = []
+        while True:
+            msg = self.listen_bus.recv(0.0)
+            if msg is None:
+                return out
+            out.append((msg.arbitration_id, bytes(msg.data)))
+
+    def close(self) -> None:
+        self.emulator.stop()
+        for bus in (self.listen_bus, self.master_bus, self.drive_bus):
+            bus.shutdown()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def _by_hand_um_per_s(radps: float) -> int:
+    return int(round(radps * FEED_UM / (2.0 * math.pi)))
+
+
+# ---- PDO set-up seen by an independent peer ---------------------------------------------------
+
+def test_setup_maps_tpdo4_to_0x6063_type_1_and_teardown_restores_it_seen_by_canopen(rig):
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=rig.channel)
+    try:
+        peer = network.add_node(NODE, canopen.ObjectDictionary())
+
+        def u32(index, sub):
+            return int.from_bytes(peer.sdo.upload(index, sub), "little")
+
+        def u8(index, sub):
+            return peer.sdo.upload(index, sub)[0]
+
+        keys = [(0x1A03, 0), (0x1A03, 1), (0x1803, 1), (0x1803, 2), (0x1006, 0), (0x6060, 0)]
+        before = {k: u32(*k) if k[0] not in (0x6060,) else u8(*k) for k in keys}
+        assert before[(0x1803, 1)] & (1 << 31)          # TPDO4 is free and not valid
+        rt = rig.runtime()
+        rt.setup()
+        try:
+            assert u8(0x1A03, 0) == 1
+            assert u32(0x1A03, 1) == 0x60630020          # 0x6063 sub 0, 32 bits
+            assert u8(0x1803, 2) == 1                    # synchronous, every SYNC
+            assert u32(0x1803, 1) & 0x7FF == 0x480 + NODE
+            assert not u32(0x1803, 1) & (1 << 31)        # valid
+            assert u32(0x1006, 0) == 1000                # 1 ms in us
+            assert u32(0x1602, 1) == 0x60FF0020 and u8(0x1402, 2) == 1
+            assert peer.sdo.upload(0x6061, 0)[0] == 9    # CSV
+            assert int.from_bytes(peer.sdo.upload(0x6041, 0), "little") & 0x6F == 0x27
+        finally:
+            rt.teardown()
+            rt.close()
+        after = {k: u32(*k) if k[0] not in (0x6060,) else u8(*k) for k in keys}
+        assert after == before
+        sw = int.from_bytes(peer.sdo.upload(0x6041, 0), "little")
+        assert sw & 0x6F == 0x21                         # READY TO SWITCH ON
+        assert rig.emulator.nmt_state == 0x7F            # pre-operational, as found
+    finally:
+        network.disconnect()
+
+
+def test_teardown_leaves_an_operational_drive_operational(rig):
+    rig.master_bus.send(can.Message(arbitration_id=0, data=bytes([0x01, NODE]),
+                                    is_extended_id=False))
+    for _ in range(200):
+        if rig.emulator.nmt_state == 0x05:
+            break
+        threading.Event().wait(0.005)
+    assert rig.emulator.nmt_state == 0x05
+    with rig.runtime():
+        pass
+    assert rig.emulator.nmt_state == 0x05
+
+
+# ---- the cycle ------------------------------------------------------------------------------
+
+def test_lockstep_cycle_is_sync_tpdo4_rpdo3_and_rpdo_is_the_block_command_by_hand(rig):
+    traj = move_345("m", 0.5, 0.05, dwell_s=0.01)
+    with rig.runtime() as rt:
+        rig.frames()
+        res = rt.run(traj, MODERATE)
+        frames = [f for f in rig.frames() if f[0] in (SYNC_ID, TPDO4_ID, RPDO3_ID)]
+    n = traj.pos_rad.size
+    ids = [f[0] for f in frames]
+    # n cycles of SYNC, TPDO4, RPDO3, then the closing command 0
+    assert ids == [SYNC_ID, TPDO4_ID, RPDO3_ID] * n + [RPDO3_ID]
+    tpdo = [int.from_bytes(frames[3 * k + 1][1], "little", signed=True) for k in range(n)]
+    rpdo = [int.from_bytes(frames[3 * k + 2][1], "little", signed=True) for k in range(n)]
+    assert all(len(frames[3 * k + 2][1]) == 4 for k in range(n))
+    # positions: counts relative to the first TPDO, 2^20 counts per revolution
+    act = (np.array(tpdo) - tpdo[0]) * 2.0 * math.pi / 2 ** 20
+    np.testing.assert_array_equal(res.act_pos_rad, act)
+    # the block's commands recomputed by the reference law, and converted by hand
+    ref, _ = pdff_reference(traj.pos_rad, traj.vel_radps, traj.acc_radps2, act, MODERATE.kp_per_s,
+                            MODERATE.kd, MODERATE.kaff_s, 0.001, 300.0)
+    np.testing.assert_allclose(res.vel_cmd_radps, ref, rtol=0, atol=1e-9)
+    assert rpdo == [_by_hand_um_per_s(v) for v in res.vel_cmd_radps]
+    assert int.from_bytes(frames[-1][1], "little", signed=True) == 0
+    assert rt.stats.cycles == n and rt.stats.tpdo_missing == 0
+
+
+def test_cascade_move_of_half_a_radian_follows_and_ends_disabled_with_command_zero(rig):
+    # PD + Kaff has no velocity feed-forward: the lag is about v / Kp (peak 2.3 rad/s here)
+    traj = move_345("move", 0.5, 0.4, dwell_s=0.1)
+    with rig.runtime() as rt:
+        res = rt.run(traj, MODERATE)
+        assert rig.emulator.state is State.OPERATION_ENABLED      # no fault during the run
+        second = rt.run(move_345("back", -0.5, 0.4, dwell_s=0.1), MODERATE)
+    err = np.max(np.abs(res.error_rad))
+    assert err < 0.2 * 0.5                                        # well below the move
+    assert abs(res.act_pos_rad[-1] - 0.5) < 0.01
+    assert res.act_pos_rad[0] == 0.0
+    # the second run's origin is where the first one stopped
+    assert second.act_pos_rad[0] == 0.0 and abs(second.act_pos_rad[-1] + 0.5) < 0.01
+    od = rig.emulator.dictionary
+    assert rig.emulator.state is State.READY_TO_SWITCH_ON
+    assert od.get(0x60FF) == 0 and od.get(0x603F) == 0
+    assert not rig.emulator.axis.enabled
+
+
+# ---- errors ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gains, name", [
+    (Gains(-1.0, 0.5, 0.0), "kp_per_s"),
+    (Gains(50.0, math.nan, 0.0), "kd"),
+    (Gains(50.0, 0.5, math.inf), "kaff_s"),
+])
+def test_run_with_negative_or_nonfinite_gain_is_refused_before_any_frame(rig, gains, name):
+    with rig.runtime() as rt:
+        rig.frames()
+        with pytest.raises(GainError, match=name):
+            rt.run(move_345("m", 0.5, 0.05), gains)
+        sent = [f for f in rig.frames() if f[0] in MASTER_IDS]
+        assert sent == []
+        assert rt.stats.cycles == 0
+
+
+def test_following_error_stops_the_run_at_its_cycle_with_command_zero(rig):
+    traj = move_345("m", 0.5, 0.15)
+    # all gains 0: the axis stands (to within its noise, microradians), so the error is the
+    # set-point itself; the limit lies halfway between two set-points over 3 mrad apart
+    expected = 45
+    limit = 0.5 * (traj.pos_rad[expected - 1] + traj.pos_rad[expected])
+    assert traj.pos_rad[expected] - traj.pos_rad[expected - 1] > 0.003
+    with rig.runtime(max_following_error_rad=limit) as rt:
+        with pytest.raises(BlockStopped) as exc:
+            rt.run(traj, Gains(0.0, 0.0, 0.0))
+        assert rig.emulator.dictionary.get(0x60FF) == 0
+    assert exc.value.error_id is PdffError.FOLLOWING_ERROR
+    assert exc.value.cycle == expected
+    assert "FOLLOWING_ERROR" in str(exc.value) and f"cycle {expected}" in str(exc.value)
+
+
+def test_nonfinite_set_point_stops_the_run_with_nonfinite_input_at_that_cycle(rig):
+    base = move_345("m", 0.2, 0.05)
+    pos = base.pos_rad.copy()
+    pos[17] = math.nan
+    traj = Trajectory("nan", base.period_s, pos, base.vel_radps, base.acc_radps2)
+    with rig.runtime() as rt:
+        rig.frames()
+        with pytest.raises(BlockStopped) as exc:
+            rt.run(traj, MODERATE)
+        rpdo = [f for f in rig.frames() if f[0] == RPDO3_ID]
+    assert exc.value.error_id is PdffError.NONFINITE_INPUT and exc.value.cycle == 17
+    assert len(rpdo) == 17 + 1 and rpdo[-1][1] == bytes(4)        # 17 commands, then 0
+
+
+@pytest.mark.timeout(60)
+def test_drive_stopped_mid_run_raises_drive_lost_naming_node_and_interface(rig):
+    syncs = []
+
+    def killer() -> None:
+        while True:
+            msg = rig.listen_bus.recv(1.0)
+            if msg is None:
+                return
+            if msg.arbitration_id == SYNC_ID:
+                syncs.append(1)
+                if len(syncs) == 40:
+                    rig.emulator.stop()
+                    return
+
+    rt = rig.runtime(tpdo_timeout_s=0.1, lost_after_cycles=5)
+    rt.setup()
+    thread = threading.Thread(target=killer, daemon=True)
+    thread.start()
+    try:
+        with pytest.raises(DriveLost) as exc:
+            rt.run(move_345("long", 1.0, 5.0), MODERATE)
+    finally:
+        rt.teardown()          # a lost drive: nothing to restore, returns at once
+        rt.close()
+        thread.join(2.0)
+    text = str(exc.value)
+    assert f"node {NODE}" in text and rig.channel in text
+    assert 40 <= rt.stats.cycles < 5000
+    assert rt.stats.tpdo_missing >= 5
+
+
+def test_periodic_mode_runs_every_cycle_against_a_realtime_drive():
+    r = Rig(timing="realtime")
+    try:
+        traj = move_345("m", 0.3, 0.1, dwell_s=0.05)
+        with r.runtime(lockstep=False, lost_after_cycles=100) as rt:
+            res = rt.run(traj, MODERATE)
+        assert rt.stats.cycles == traj.pos_rad.size
+        assert rt.stats.tpdo_missing < traj.pos_rad.size // 2
+        assert res.act_pos_rad[-1] > 0.15                 # it moved most of the way
+    finally:
+        r.close()
