@@ -1,0 +1,96 @@
+"""Validation of gain sets over CANopen (tools.ident.validate) on the emulated drive.
+
+The drive runs in sync timing on python-can's virtual bus, so the figures are deterministic.
+Only directions are asserted (which set settles faster, tracks better), never times.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import can
+import numpy as np
+import pytest
+
+from drive_emulator import DriveEmulator
+from tools.cyclic import CyclicCsvRuntime
+from tools.ident import IdentError
+from tools.ident.simulate import Gains, move_345
+
+NODE = 4
+_channels = itertools.count()
+
+
+@pytest.fixture
+def make_runtime():
+    made = []
+
+    def make(plant=None, **kwargs):
+        channel = f"validate-{next(_channels)}"
+        dbus = can.Bus(interface="virtual", channel=channel)
+        mbus = can.Bus(interface="virtual", channel=channel)
+        lbus = can.Bus(interface="virtual", channel=channel)
+        emulator = DriveEmulator(dbus, node_id=NODE, timing="sync", plant=plant).start()
+        rt = CyclicCsvRuntime(mbus, NODE, interface_desc=f"virtual:{channel}", **kwargs)
+        made.append((rt, emulator, (lbus, mbus, dbus)))
+        rt.setup()
+        return rt, emulator, lbus
+
+    yield make
+    for rt, emulator, buses in made:
+        rt.teardown()
+        rt.close()
+        emulator.stop()
+        for bus in buses:
+            bus.shutdown()
+
+
+def _drain(bus) -> list[int]:
+    ids = []
+    while (msg := bus.recv(0.0)) is not None:
+        ids.append(msg.arbitration_id)
+    return ids
+
+
+def test_cascade_stiffer_set_settles_faster_and_tracks_better_than_a_soft_one(make_runtime):
+    rt, emulator, _ = make_runtime()
+    sets = {"stiff": Gains(40.0, 0.1, 0.01), "soft": Gains(10.0, 0.0, 0.0)}
+    trajs = [move_345("a", 0.5, 0.4, dwell_s=0.1, weight=0.5),
+             move_345("b", -0.3, 0.3, dwell_s=0.1, weight=0.5)]
+    responses = {}
+    rows = validate(rt, sets, trajs, responses)
+    by = {r["name"]: r for r in rows}
+    assert [r["name"] for r in rows] == ["stiff", "soft"]
+    assert by["stiff"]["settling_ms"] < by["soft"]["settling_ms"]
+    assert by["stiff"]["tracking_mse"] < by["soft"]["tracking_mse"]
+    assert by["stiff"]["kp_per_s"] == 40.0 and by["soft"]["kaff_s"] == 0.0
+    # the soft set's following error is about v / Kp: its cost is of the order of
+    # sum w mean (v / Kp)^2 over the moves (within a factor 3 either way)
+    rough = sum(t.weight * np.mean((t.vel_radps / 10.0) ** 2) for t in trajs)
+    assert rough / 3 < by["soft"]["tracking_mse"] < 3 * rough
+    # the step responses start at the origin and end at the step
+    for name, r in responses.items():
+        assert r.act_pos_rad[0] == 0.0
+        assert abs(r.act_pos_rad[-1] - 0.1) < 0.1 * 0.1, name      # within 10 % after 0.3 s
+    assert emulator.dictionary.get(0x603F) == 0
+
+
+def validate(rt, sets, trajs, responses=None):
+    from tools.ident.validate import validate_over_canopen
+    return validate_over_canopen(rt, sets, trajs, step_rad=0.1, settle_s=0.3,
+                                 responses=responses)
+
+
+@pytest.mark.parametrize("sets, match", [
+    ({}, "at least one"),
+    ({"bad": Gains(-1.0, 0.0, 0.0)}, "gain set bad"),
+    ({"ok": Gains(10.0, 0.0, 0.0), "nan": Gains(10.0, math.nan, 0.0)}, "gain set nan"),
+])
+def test_bad_gain_sets_are_refused_before_any_frame(make_runtime, sets, match):
+    rt, _, lbus = make_runtime()
+    _drain(lbus)
+    with pytest.raises(IdentError, match=match):
+        validate(rt, sets, [move_345("a", 0.5, 0.1)])
+    master = {0x080, 0x400 + NODE, 0x600 + NODE}
+    assert not master.intersection(_drain(lbus))
