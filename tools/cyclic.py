@@ -34,6 +34,8 @@ Errors (``CyclicError`` is the root; ``tools.link.DriveLost`` for a drive that s
 - ``GainError``: gains negative or not finite, refused before any frame of the run is sent.
 - ``BlockStopped``: the block stopped with FOLLOWING_ERROR or NONFINITE_INPUT; carries
   ``error_id`` and ``cycle``; 0 was commanded first.
+- ``DriveFault``: the drive sent an EMCY with a non-zero code during the run (a following
+  error, an over-speed, ...); carries ``code`` and ``cycle``; 0 was commanded first.
 - ``SetupError``: the drive refused the set-up (an SDO abort, a state it did not reach).
 - ``DriveLost``: no TPDO for ``lost_after_cycles`` cycles in a row (0 commanded first), or SDO
   timeouts during set-up or teardown; the message names node and interface.
@@ -52,7 +54,8 @@ import numpy as np
 
 from firmware_py.pdff import PdffConfig, PdffController, PdffError
 from protocol.canbus import CanPort
-from protocol.cobid import heartbeat_cobid, nmt_cobid, rpdo_cobid, sync_cobid, tpdo_cobid
+from protocol.cobid import (emcy_cobid, heartbeat_cobid, nmt_cobid, rpdo_cobid, sync_cobid,
+                            tpdo_cobid)
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
 from protocol.nmt import NmtCommand, NmtState, build_nmt
 from protocol.od import DataType
@@ -62,7 +65,7 @@ from tools.ident.simulate import Gains, SimResult, Trajectory
 from tools.link import FAULT_STATES, DriveLost, state_name
 
 __all__ = ["CyclicCsvRuntime", "CycleStats", "CyclicError", "GainError", "BlockStopped",
-           "SetupError", "COUNTS_PER_REV", "MODE_CSV", "check_gains"]
+           "DriveFault", "SetupError", "COUNTS_PER_REV", "MODE_CSV", "check_gains"]
 
 COUNTS_PER_REV = 1 << 20          # 0x6063 resolution (this drive's convention)
 MODE_CSV = 9
@@ -85,6 +88,15 @@ class GainError(CyclicError, ValueError):
 
 class SetupError(CyclicError):
     """The drive refused the set-up or did not reach a state."""
+
+
+class DriveFault(CyclicError):
+    """The drive reported a fault (EMCY) during a run; carries the EMCY ``code``."""
+
+    def __init__(self, code: int, cycle: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.cycle = cycle
 
 
 class BlockStopped(CyclicError):
@@ -161,7 +173,9 @@ class CyclicCsvRuntime:
         self._tpdo_q: queue.SimpleQueue = queue.SimpleQueue()
         self._hb_state: NmtState | None = None
         self._hb_event = threading.Event()
-        self._unsubs = [self._port.subscribe(heartbeat_cobid(node_id), self._on_heartbeat)]
+        self._emcy_code = 0
+        self._unsubs = [self._port.subscribe(heartbeat_cobid(node_id), self._on_heartbeat),
+                        self._port.subscribe(emcy_cobid(node_id), self._on_emcy)]
         self.feed_um_per_rev: float | None = None
         self.feed_source = ""
         self.stats = CycleStats()
@@ -180,6 +194,12 @@ class CyclicCsvRuntime:
             except ValueError:
                 return
             self._hb_event.set()
+
+    def _on_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if len(data) >= 2:
+            code = int.from_bytes(data[:2], "little")
+            if code:                     # 0x0000 is "error reset / no error"
+                self._emcy_code = code
 
     def _on_tpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
         if len(data) >= 4:
@@ -393,6 +413,11 @@ class CyclicCsvRuntime:
             raise CyclicError(f"trajectory {traj.name} has period {traj.period_s} s, the runtime "
                               f"cycles at {self.period_s} s")
         self._require_ready()
+        sw = self._read(0x6041, 0, DataType.UNSIGNED16)
+        if state_name(sw) != "OPERATION ENABLED":
+            raise SetupError(f"{self.description} is in {state_name(sw)}, not OPERATION ENABLED: "
+                             f"teardown() and setup() again")
+        self._emcy_code = 0
         n = int(traj.pos_rad.size)
         pos = traj.pos_rad.tolist()
         vel = traj.vel_radps.tolist()
@@ -426,11 +451,15 @@ class CyclicCsvRuntime:
                     if t_next > now:
                         time.sleep(t_next - now)
                     self._send(sync_id, sync_data)
-                    sync_t = t_next
+                    t_sync = time.perf_counter()
                     t_next += self.period_s
-                    # this SYNC's TPDO must come before the next SYNC is due
-                    got = self._await_tpdo(max(t_next - time.perf_counter(),
-                                               0.25 * self.period_s))
+                    # this SYNC's TPDO must come before the next SYNC is due; one that came
+                    # before this SYNC answered an earlier one
+                    while True:
+                        got = self._await_tpdo(max(t_next - time.perf_counter(),
+                                                   0.25 * self.period_s))
+                        if got is None or got[0] >= t_sync:
+                            break
                 if got is None:
                     stats.tpdo_missing += 1
                     missing_run += 1
@@ -448,6 +477,12 @@ class CyclicCsvRuntime:
                         origin = counts
                     delta = ((counts - origin + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
                     last = self.counts_to_rad(delta)
+                if self._emcy_code:
+                    code = self._emcy_code
+                    self._command_zero()
+                    raise DriveFault(code, k, (
+                        f"{self.description} reported fault 0x{code:04X} (EMCY) at cycle {k} "
+                        f"of {traj.name}: read 0x603F, fix the cause, then set up again"))
                 act[k] = last
                 bi.cmd_pos = pos[k]
                 bi.cmd_vel = vel[k]
@@ -502,6 +537,7 @@ class CyclicCsvRuntime:
         if self._lost:
             return
         s = self._saved
+        self._saved = {}
         self._command_zero()
         sw = self._read(0x6041, 0, DataType.UNSIGNED16)
         if state_name(sw) not in ("SWITCH ON DISABLED", "READY TO SWITCH ON", *FAULT_STATES):

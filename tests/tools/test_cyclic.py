@@ -20,7 +20,7 @@ import pytest
 from drive_emulator import DriveEmulator
 from drive_emulator.device import State
 from firmware_py.pdff import PdffError, pdff_reference
-from tools.cyclic import BlockStopped, CyclicCsvRuntime, GainError
+from tools.cyclic import BlockStopped, CyclicCsvRuntime, DriveFault, GainError, SetupError
 from tools.ident.simulate import Gains, Trajectory, move_345
 from tools.link import DriveLost
 
@@ -264,3 +264,26 @@ def test_periodic_mode_runs_every_cycle_against_a_realtime_drive():
         assert res.act_pos_rad[-1] > 0.15                 # it moved most of the way
     finally:
         r.close()
+
+
+def test_drive_fault_mid_run_raises_drive_fault_with_the_emcy_code_and_restores_on_teardown(rig):
+    # 0.3 rad step with Kp 3000 /s: the block asks for 900 rad/s, above the drive's
+    # over-speed limit (6000 rpm = 628 rad/s), so the drive faults with EMCY 0x8400
+    step = Trajectory("step", 0.001, np.full(200, 0.3), np.zeros(200), np.zeros(200))
+    od = rig.emulator.dictionary
+    keys = [(0x1803, 1), (0x1803, 2), (0x1A03, 0), (0x1A03, 1), (0x1006, 0)]
+    before = [od.get(k) for k in keys]
+    rt = rig.runtime(vel_limit_radps=900.0)
+    rt.setup()
+    try:
+        with pytest.raises(DriveFault) as exc:
+            rt.run(step, Gains(3000.0, 0.0, 0.0))
+        assert exc.value.code == 0x8400 and "0x8400" in str(exc.value)
+        assert 0 < exc.value.cycle < 200
+        with pytest.raises(SetupError, match="FAULT"):
+            rt.run(step, MODERATE)
+    finally:
+        rt.teardown()
+        rt.close()
+    assert od.get(0x60FF) == 0
+    assert [od.get(k) for k in keys] == before
