@@ -73,15 +73,18 @@ from protocol.sdo import SdoServer
 from protocol.sync import parse_sync
 
 from drive_emulator.axis import AxisMode, ServoAxis
-from drive_emulator.dictionary import (LOAD_INDEX, LOAD_SIGNATURE, LOG_INDEX, MODE_CSP,
-                                       MODE_CST, MODE_CSV, MODE_PP, MODE_PV, SAVE_INDEX,
-                                       SAVE_SIGNATURE, STAGING_INDEX, SUPPORTED_MODES,
-                                       TEST_RUN_INDEX, TEST_RUN_MODE, build_dictionary)
+from drive_emulator.dictionary import (FEED_INDEX, GENERATOR_INDEX, LOAD_INDEX,
+                                       LOAD_SIGNATURE, LOG_INDEX, MODE_CSP, MODE_CST,
+                                       MODE_CSV, MODE_PP, MODE_PV, SAVE_INDEX, SAVE_SIGNATURE,
+                                       STAGING_INDEX, SUPPORTED_DRIVE_MODES, SUPPORTED_MODES,
+                                       TEST_RUN_INDEX, TEST_RUN_MODE, TRACE_INDEX,
+                                       build_dictionary)
 from drive_emulator.log import LOG_RECORD_SIZE, LogRangeError
 from drive_emulator.params import (MAX_TORQUE_SPEC, PARAMETERS, ParamError, factory_raw,
                                    params_from_raw)
 from drive_emulator.plant import Plant
 from drive_emulator.programs import ProgramError, TestRunConfig
+from drive_emulator.scope import Scope, ScopeError, check_frequency, check_trace_rate
 
 TIMING_MODES = ("sync", "realtime", "free")
 LOG_CAPACITY_RECORDS = 20000
@@ -261,6 +264,9 @@ class DriveEmulator:
         self.counters = DeviceCounters()
         self.dictionary: ObjectDictionary = build_dictionary(self.node_id)
         od = self.dictionary
+        self._supported_modes = SUPPORTED_MODES
+        od.set(0x6502, SUPPORTED_DRIVE_MODES)
+        od.set((FEED_INDEX, 1), int(round(self.plant.transmission.lead_mm * 1000.0)))
         # values right after the build: what a reset restores
         self._factory_values = {(e.index, e.subindex): od.get((e.index, e.subindex))
                                 for e in od}
@@ -275,7 +281,10 @@ class DriveEmulator:
                               log_capacity=LOG_CAPACITY_RECORDS)
         self.axis.statusword_provider = self._statusword
         self.axis.set_log_period(log_period_ms)
-        self._servo_period_us = 1e6 / self.plant.drive.servo_rate_hz
+        self._servo_rate_hz = self.plant.drive.servo_rate_hz
+        self._servo_period_us = 1e6 / self._servo_rate_hz
+        self._scope = Scope(self._servo_rate_hz)
+        self._vel_offset_mm_s = 0.0
         for index, value in raw.items():
             od.set(index, value)
         od.set((LOG_INDEX, 6), log_period_ms)
@@ -541,6 +550,8 @@ class DriveEmulator:
             self._pending_raw = None
         gen = self._gen
         done = 0
+        if self._scope.running:
+            done = self._advance_scope(n_steps)
         if gen is not None and not gen.done and axis.enabled and axis.mode == AxisMode.POSITION:
             dt = axis.servo_dt_s
             while done < n_steps and not gen.done:
@@ -551,6 +562,30 @@ class DriveEmulator:
         if done < n_steps:
             axis.run_steps(n_steps - done)
         self._supervise()
+
+    def _advance_scope(self, n_steps: int) -> int:
+        """Run up to ``n_steps`` with the signal generator on; returns the steps run.
+
+        The axis runs in pieces that end at the trace's sample instants. The cascade axis gets
+        the command per servo step (offset + the sine at the middle of the step, held over the
+        step).
+        """
+        scope, axis = self._scope, self.axis
+        done = 0
+        while done < n_steps and scope.running:
+            if not self._scope_allowed():
+                self._scope_abort()
+                break
+            k = min(n_steps - done, scope.steps_to_event())
+            base = scope.steps_since_start
+            offset = self._vel_offset_mm_s
+            for j in range(k):
+                axis.set_velocity_target(offset + scope.sine_mm_s(base + j + 0.5))
+                axis.run_steps(1)
+            done += k
+            if scope.advanced(k, offset, axis.act_vel_mm_s):
+                self._scope_end()
+        return done
 
     def _supervise(self) -> None:
         axis, state = self.axis, self._state
@@ -591,6 +626,8 @@ class DriveEmulator:
         self._running_cfg: TestRunConfig | None = None
         self._log_read_seq = 0
         self._last_state_key: tuple[int, int] | None = None
+        self._scope = Scope(self._servo_rate_hz)
+        self._vel_offset_mm_s = 0.0
         self.axis.set_enabled(False)
 
     def _on_controlword(self, cw: int) -> None:
@@ -611,6 +648,8 @@ class DriveEmulator:
                     self._transition(new, transition)
         if self._state is State.OPERATION_ENABLED:
             self._mode_bits(cw, prev)
+        if self._scope.running and not self._scope_allowed():
+            self._scope_abort()
 
     def _transition(self, new: State, transition: int) -> None:
         self._state = new
@@ -632,6 +671,8 @@ class DriveEmulator:
             self._disable()
 
     def _disable(self) -> None:
+        if self._scope.running:
+            self._scope_abort()
         self.axis.set_enabled(False)
         self._gen = None
         self._pp_ack = False
@@ -639,10 +680,12 @@ class DriveEmulator:
     def _decelerate(self, decel_mm_s2: float) -> None:
         """Velocity control to zero with ``decel_mm_s2`` (quick stop, fault reaction)."""
         axis = self.axis
+        if self._scope.running:
+            self._scope_abort()
         self._gen = None
         axis.set_mode(AxisMode.VELOCITY)
         axis.velocity_accel_mm_s2 = decel_mm_s2
-        axis.set_velocity_target(0.0)
+        self._set_velocity_target(0.0)
         axis.set_following_error_window(math.inf, 0)
 
     def _requested_mode(self) -> int:
@@ -651,6 +694,8 @@ class DriveEmulator:
     def _apply_mode(self, mode: int) -> None:
         """Make ``mode`` the running mode (0x6061); drives the axis when enabled."""
         od, axis = self.dictionary, self.axis
+        if self._scope.running:
+            self._scope_abort()                 # a mode change ends a generator run
         self._mode = mode
         od.set(0x6061, mode)
         self._gen = None
@@ -668,7 +713,7 @@ class DriveEmulator:
         elif mode in (MODE_PV, MODE_CSV):
             axis.set_mode(AxisMode.VELOCITY)
             axis.velocity_accel_mm_s2 = od.get(0x6083) / 1000.0 if mode == MODE_PV else 0.0
-            axis.set_velocity_target(0.0 if self._halted else od.get(0x60FF) / 1000.0)
+            self._set_velocity_target(0.0 if self._halted else od.get(0x60FF) / 1000.0)
         elif mode == MODE_CST:
             axis.set_mode(AxisMode.TORQUE)
             axis.set_torque_target(od.get(0x6071) / 10.0)
@@ -699,7 +744,7 @@ class DriveEmulator:
         if halt != self._halted:
             self._halted = halt
             if mode == MODE_PV:
-                axis.set_velocity_target(0.0 if halt else od.get(0x60FF) / 1000.0)
+                self._set_velocity_target(0.0 if halt else od.get(0x60FF) / 1000.0)
             elif mode == MODE_PP and halt and self._gen is not None:
                 self._gen.stop(od.get(0x6084) / 1000.0)
         gen = self._gen
@@ -720,6 +765,8 @@ class DriveEmulator:
                wall_limit: bool = False) -> None:
         if self._state in (State.FAULT_REACTION_ACTIVE, State.FAULT):
             return
+        if self._scope.running:
+            self._scope_abort()
         od = self.dictionary
         self._fault_code = int(code)
         od.set(0x603F, int(code))
@@ -915,6 +962,75 @@ class DriveEmulator:
     def _on_log_period(self, value: int) -> None:
         self.axis.set_log_period(value)
 
+    # ------------------------------------------------------------------ generator and trace
+    def _set_velocity_target(self, vel_mm_s: float) -> None:
+        """The velocity target of PV/CSV (0x60FF, 0 when halted): the generator's offset."""
+        self._vel_offset_mm_s = vel_mm_s
+        self.axis.set_velocity_target(vel_mm_s)
+
+    def _scope_allowed(self) -> bool:
+        return (self._state is State.OPERATION_ENABLED and self._mode in (MODE_PV, MODE_CSV)
+                and self.axis.enabled and self.axis.mode == AxisMode.VELOCITY)
+
+    def _scope_abort(self) -> None:
+        self._scope.abort()
+        self._scope_end()
+
+    def _scope_end(self) -> None:
+        """The generator stopped (done or aborted): the command is 0x60FF (the offset) again."""
+        axis = self.axis
+        axis.set_velocity_target(self._vel_offset_mm_s)
+        axis.velocity_accel_mm_s2 = (self.dictionary.get(0x6083) / 1000.0
+                                     if self._mode == MODE_PV else 0.0)
+
+    def _on_generator_control(self, value: int) -> None:
+        scope, od = self._scope, self.dictionary
+        if value == 0:
+            was_running = scope.running
+            scope.stop()
+            if was_running:
+                self._scope_end()
+            return
+        if not (self._state is State.OPERATION_ENABLED and self._mode in (MODE_PV, MODE_CSV)):
+            raise SdoAbortError(
+                SdoAbortCode.CANNOT_STORE_DEVICE_STATE, GENERATOR_INDEX, 4,
+                f"the generator starts only in OPERATION ENABLED with mode PV (3) or CSV (9); "
+                f"the drive is in {self._state.name} with mode {self._mode}: enable it in "
+                f"velocity mode first")
+        try:
+            scope.start(od.get((GENERATOR_INDEX, 1)) / 1000.0, od.get((GENERATOR_INDEX, 2)),
+                        od.get((GENERATOR_INDEX, 3)), od.get((TRACE_INDEX, 1)),
+                        od.get((TRACE_INDEX, 2)))
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, GENERATOR_INDEX, 4, str(exc)) from None
+        # the command is exactly 0x60FF + the sine: no PV ramp while the generator runs
+        self.axis.velocity_accel_mm_s2 = 0.0
+
+    def _on_generator_frequency(self, value: int) -> None:
+        try:
+            check_frequency(value, self.dictionary.get((TRACE_INDEX, 1)))
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, GENERATOR_INDEX, 2, str(exc)) from None
+
+    def _on_trace_rate(self, value: int) -> None:
+        if self._scope.running:
+            raise SdoAbortError(SdoAbortCode.CANNOT_STORE_DEVICE_STATE, TRACE_INDEX, 1,
+                                "the trace rate cannot change while the generator runs: "
+                                "stop it (0x2F20:4 = 0) or wait for status 3")
+        try:
+            check_trace_rate(value, self._servo_rate_hz)
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, TRACE_INDEX, 1, str(exc)) from None
+
+    def _on_trace_offset(self, value: int) -> None:
+        try:
+            self._scope.set_read_offset(value)
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, TRACE_INDEX, 5, str(exc)) from None
+
+    def _trace_data(self) -> bytes:
+        return self._scope.read(self.dictionary.get((TRACE_INDEX, 7)))
+
     # ------------------------------------------------------------------ hooks
     def _install_hooks(self) -> None:  # noqa: C901 - one table of wiring
         od, axis = self.dictionary, self.axis
@@ -949,6 +1065,11 @@ class DriveEmulator:
             (LOG_INDEX, 2): self._log_records,
             (LOG_INDEX, 3): lambda: axis.log.newest_seq & 0xFFFFFFFF,
             (LOG_INDEX, 4): lambda: axis.log.oldest_seq & 0xFFFFFFFF,
+            (GENERATOR_INDEX, 4): lambda: 1 if self._scope.running else 0,
+            (GENERATOR_INDEX, 5): lambda: int(self._scope.status),
+            (TRACE_INDEX, 3): lambda: self._scope.trace.recorded,
+            (TRACE_INDEX, 5): lambda: self._scope.read_offset,
+            (TRACE_INDEX, 6): self._trace_data,
         }
         for key, fn in live.items():
             od.on_read(key, fn)
@@ -962,6 +1083,10 @@ class DriveEmulator:
         on_write((LOAD_INDEX, 1), self._on_load)
         on_write((LOG_INDEX, 1), self._on_log_read_seq)
         on_write((LOG_INDEX, 6), self._on_log_period)
+        on_write((GENERATOR_INDEX, 2), self._on_generator_frequency)
+        on_write((GENERATOR_INDEX, 4), self._on_generator_control)
+        on_write((TRACE_INDEX, 1), self._on_trace_rate)
+        on_write((TRACE_INDEX, 5), self._on_trace_offset)
 
         def cycle_period(value: int) -> None:
             steps = value / self._servo_period_us
@@ -984,9 +1109,11 @@ class DriveEmulator:
         on_write(0x6040, self._on_controlword)
 
         def mode(value: int) -> None:
-            if value != 0 and value not in SUPPORTED_MODES:
+            if value != 0 and value not in self._supported_modes:
+                modes = ", ".join(str(m) for m in self._supported_modes)
                 raise SdoAbortError(SdoAbortCode.VALUE_RANGE, 0x6060, 0,
-                                    f"mode {value} is not supported (0x6502)")
+                                    f"mode {value} is not supported by this drive (0x6502); "
+                                    f"use one of {modes}")
             if value != self._mode:
                 self._apply_mode(value)
             elif value == TEST_RUN_MODE and self._state is State.OPERATION_ENABLED and (
@@ -1002,7 +1129,7 @@ class DriveEmulator:
         def target_velocity(value: int) -> None:
             if self._state is State.OPERATION_ENABLED and self._mode in (MODE_PV, MODE_CSV) \
                     and not self._halted:
-                axis.set_velocity_target(value / 1000.0)
+                self._set_velocity_target(value / 1000.0)
         on_write(0x60FF, target_velocity)
 
         def target_torque(value: int) -> None:
@@ -1011,7 +1138,8 @@ class DriveEmulator:
         on_write(0x6071, target_torque)
 
         def profile_accel(value: int) -> None:
-            if self._state is State.OPERATION_ENABLED and self._mode == MODE_PV:
+            if self._state is State.OPERATION_ENABLED and self._mode == MODE_PV \
+                    and not self._scope.running:
                 axis.velocity_accel_mm_s2 = value / 1000.0
         on_write(0x6083, profile_accel)
 

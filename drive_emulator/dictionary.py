@@ -18,7 +18,8 @@ torque             per mille of rated torque (1.27 N m)       0x6071 0x6072 0x60
 =================  =========================================  ==========================
 
 Manufacturer objects: drive parameters 0x3003..0x3222 (from ``params.PARAMETERS``, raw units,
-``engineering = raw * scale``), parameter staging 0x3FFF, test run 0x2E00, log 0x2F10.
+``engineering = raw * scale``), parameter staging 0x3FFF, test run 0x2E00, log 0x2F10, signal generator 0x2F20 and trace 0x2F30
+(``drive_emulator.scope``). CiA 402 feed constant 0x6092 (the screw lead in um per revolution).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from protocol.pdo import add_pdo_objects, set_default_mapping
 
 from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS
 from drive_emulator.programs import TestRunConfig
+from drive_emulator.scope import TRACE_CAPACITY
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 I8, I16, I32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32
@@ -47,6 +49,9 @@ DEVICE_TYPE = 0x00020192        # CiA 402 (0x0192), additional information 0x000
 STAGING_INDEX = 0x3FFF
 TEST_RUN_INDEX = 0x2E00
 LOG_INDEX = 0x2F10
+GENERATOR_INDEX = 0x2F20        # signal generator (sine velocity command)
+TRACE_INDEX = 0x2F30            # trace of commanded and actual velocity
+FEED_INDEX = 0x6092             # CiA 402 feed constant
 SAVE_INDEX = 0x1010
 LOAD_INDEX = 0x1011
 SAVE_SIGNATURE = 0x65766173     # "save" in little-endian ASCII (CiA 301)
@@ -54,6 +59,9 @@ LOAD_SIGNATURE = 0x64616F6C     # "load"
 TEST_RUN_MODE = -1              # manufacturer mode of operation: built-in test-run program
 
 LOG_MAX_PER_READ = 200          # records per DOMAIN upload, upper limit of 0x2F10:05
+DEFAULT_LEAD_MM = 20.0          # screw lead of the default plant (0x6092 factory value)
+GENERATOR_AMPLITUDE_MAX_UM_S = 10_000_000
+TRACE_RATE_DEFAULT_HZ = 2000
 
 # --- CiA 402 modes this drive supports (0x6502 bits) -------------------------------------
 MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST = 1, 3, 8, 9, 10
@@ -61,6 +69,9 @@ SUPPORTED_MODES = (MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST, TEST_RUN_MODE
 # bit 0 PP, bit 2 PV, bit 7 CSP, bit 8 CSV, bit 9 CST; bit 16 (manufacturer range 16..31):
 # the test-run mode -1.
 SUPPORTED_DRIVE_MODES = (1 << 0) | (1 << 2) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 16)
+# the "zhao" plant kind is a velocity-mode amplifier: PV and CSV only (bits 2 and 8)
+ZHAO_SUPPORTED_MODES = (MODE_PV, MODE_CSV)
+ZHAO_SUPPORTED_DRIVE_MODES = (1 << 2) | (1 << 8)
 
 # --- default PDO mapping (index, subindex, bits) ------------------------------------------
 # TPDO1: state, event driven (on change of the statusword or mode display, at most every
@@ -190,7 +201,16 @@ def _cia402(od: ObjectDictionary) -> None:
                 pdo=True))
     od.add(_var(0x60FF, "Target velocity", I32, RW, 0, unit="um/s", scale=0.001, pdo=True))
     od.add(_var(0x6502, "Supported drive modes", U32, RO, SUPPORTED_DRIVE_MODES,
-                description="PP, PV, CSP, CSV, CST and manufacturer bit 16 = test run (-1)"))
+                description="PP, PV, CSP, CSV, CST and manufacturer bit 16 = test run (-1); "
+                            "a plant of kind zhao: PV and CSV only (0x00000104)"))
+    od.add_record(FEED_INDEX, "Feed constant", [
+        _var(FEED_INDEX, "Feed", U32, RO, int(round(DEFAULT_LEAD_MM * 1000)), sub=1,
+             unit=um, scale=0.001,
+             description="um of linear travel per the shaft revolutions of sub2 (the screw "
+                         "lead); rad at the motor = counts * 2 pi / 2^20, rad/s = um/s * 2 pi "
+                         "/ feed"),
+        _var(FEED_INDEX, "Shaft revolutions", U32, RO, 1, sub=2),
+    ])
 
 
 def _parameters(od: ObjectDictionary) -> None:
@@ -256,6 +276,48 @@ def _log(od: ObjectDictionary) -> None:
     ])
 
 
+def _scope(od: ObjectDictionary) -> None:
+    od.add_record(GENERATOR_INDEX, "Signal generator", [
+        _var(GENERATOR_INDEX, "Amplitude", U32, RW, 15915, sub=1, lo=1,
+             hi=GENERATOR_AMPLITUDE_MAX_UM_S, unit="um/s", scale=0.001,
+             description="sine amplitude A (15915 um/s = 5 rad/s at a 20 mm lead)"),
+        _var(GENERATOR_INDEX, "Frequency", U32, RW, 1000, sub=2, lo=1, unit="mHz",
+             scale=0.001,
+             description="f in mHz (used exactly: f = value / 1000 Hz); at or above half the "
+                         "trace rate 0x2F30:1: abort 0x06090031"),
+        _var(GENERATOR_INDEX, "Settle time", U16, RW, 100, sub=3, unit="ms",
+             description="the generator runs this long before the trace records"),
+        _var(GENERATOR_INDEX, "Control", U8, RW, 0, sub=4, lo=0, hi=1,
+             description="1 = start (OPERATION ENABLED in PV or CSV, else abort 0x08000022): "
+                         "velocity command = 0x60FF + A sin(2 pi f t), t = 0 at the start; "
+                         "after the settle time the trace records 0x2F30:2 samples, then the "
+                         "generator stops. 0 = stop. Reads 1 while running"),
+        _var(GENERATOR_INDEX, "Status", U8, RO, 0, sub=5,
+             description="0 idle, 1 settling, 2 recording, 3 done, 4 aborted (left "
+                         "OPERATION ENABLED, mode change, fault, or stopped by writing 0)"),
+    ])
+    od.add_record(TRACE_INDEX, "Trace", [
+        _var(TRACE_INDEX, "Trace rate", U32, RW, TRACE_RATE_DEFAULT_HZ, sub=1, unit="Hz",
+             description="must divide the servo rate exactly (else abort 0x06090030); "
+                         "refused 0x08000022 while the generator runs"),
+        _var(TRACE_INDEX, "Sample count", U32, RW, 1000, sub=2, lo=1, hi=TRACE_CAPACITY,
+             description="samples one trace records"),
+        _var(TRACE_INDEX, "Recorded", U32, RO, 0, sub=3,
+             description="samples recorded in the current trace"),
+        _var(TRACE_INDEX, "Capacity", U32, RO, TRACE_CAPACITY, sub=4),
+        _var(TRACE_INDEX, "Read offset", U32, RW, 0, sub=5,
+             description="first sample the next read of sub6 returns; above sub3: abort "
+                         "0x06090031"),
+        _var(TRACE_INDEX, "Data", DataType.DOMAIN, RO, b"", sub=6,
+             description="at most sub7 samples from sub5 (sub5 advances by the count "
+                         "returned); 8 bytes each, little-endian: INTEGER32 commanded velocity "
+                         "um/s, INTEGER32 actual velocity um/s; sample k at t = (k + 1) / rate "
+                         "after the recording start"),
+        _var(TRACE_INDEX, "Max samples per read", U16, RW, 4096, sub=7, lo=1,
+             hi=TRACE_CAPACITY),
+    ])
+
+
 def _pdo_objects(od: ObjectDictionary, node_id: int) -> None:
     add_pdo_objects(od, node_id, n_rpdo=N_PDOS, n_tpdo=N_PDOS)
     for n, mapping, trans_type, inhibit, event in DEFAULT_TPDOS:
@@ -292,5 +354,6 @@ def build_dictionary(node_id: int = 1) -> ObjectDictionary:
     _parameters(od)
     _test_run(od)
     _log(od)
+    _scope(od)
     _pdo_objects(od, node_id)   # last: the default mappings refer to the objects above
     return od

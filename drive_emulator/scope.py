@@ -1,0 +1,239 @@
+"""The drive's built-in oscilloscope: a sine signal generator (0x2F20) and a trace (0x2F30).
+
+A commissioning tool excites the velocity loop with a sine and records commanded and actual
+velocity at a fixed rate; the master uploads the samples through a DOMAIN object. This module
+is the logic; ``drive_emulator.device`` wires it to the object dictionary and the axis.
+
+Generator (``Scope.start``), all in servo steps of the axis (``servo_rate_hz``):
+
+    command(t) = offset + A sin(2 pi f t),     t = 0 at the start (sin(0) = 0)
+
+The generator settles for ``settle_steps``, then the trace records ``n_samples`` samples, one
+every ``decimation`` = servo rate / trace rate steps; sample k is taken at
+t_k = settle + (k + 1) / trace rate, commanded and actual velocity at the same instant. After
+the last sample the generator stops (the command is the offset again) and the status is DONE.
+
+=========  ======  ============================================================
+parameter  unit    meaning
+=========  ======  ============================================================
+amplitude  mm/s    A, sine amplitude (on the bus um/s, 0x2F20:1)
+frequency  mHz     f * 1000 (0x2F20:2); the drive uses f = mHz / 1000 Hz exactly
+settle     ms      generator time before the trace records (0x2F20:3)
+rate       Hz      trace rate (0x2F30:1), must divide the servo rate
+n_samples  -       samples per trace (0x2F30:2), 1..TRACE_CAPACITY
+=========  ======  ============================================================
+
+One sample is 8 bytes little-endian: int32 commanded velocity [um/s], int32 actual (measured)
+velocity [um/s] (``TRACE_SAMPLE``, ``TRACE_DTYPE``, ``decode_samples``).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+import construct as cs
+import numpy as np
+
+from protocol.errors import SdoAbortCode
+
+__all__ = ["GeneratorStatus", "Scope", "ScopeError", "TRACE_CAPACITY", "TRACE_DTYPE",
+           "TRACE_SAMPLE", "TRACE_SAMPLE_SIZE", "TraceBuffer", "check_frequency",
+           "check_trace_rate", "decode_samples"]
+
+TRACE_CAPACITY = 16384          # samples the trace buffer holds (0x2F30:4)
+TRACE_SAMPLE = cs.Struct("cmd_vel_um_s" / cs.Int32sl, "act_vel_um_s" / cs.Int32sl)
+TRACE_SAMPLE_SIZE = 8
+TRACE_DTYPE = np.dtype([("cmd_vel_um_s", "<i4"), ("act_vel_um_s", "<i4")])
+assert TRACE_SAMPLE.sizeof() == TRACE_SAMPLE_SIZE == TRACE_DTYPE.itemsize
+
+_I32_LO, _I32_HI = -(2 ** 31), 2 ** 31 - 1
+
+
+class GeneratorStatus(IntEnum):
+    """0x2F20:5."""
+
+    IDLE = 0
+    SETTLING = 1
+    RECORDING = 2
+    DONE = 3
+    ABORTED = 4      # left OPERATION ENABLED, mode change, fault, or stopped by a write of 0
+
+
+class ScopeError(ValueError):
+    """A generator or trace setting the drive refuses; ``abort_code`` is the SDO abort code."""
+
+    def __init__(self, abort_code: SdoAbortCode, message: str) -> None:
+        super().__init__(message)
+        self.abort_code = abort_code
+
+
+def decode_samples(data: bytes) -> np.ndarray:
+    """Samples (TRACE_DTYPE) from a whole number of 8-byte samples (an upload of 0x2F30:6)."""
+    if len(data) % TRACE_SAMPLE_SIZE:
+        raise ValueError(f"trace data length {len(data)} is not a multiple of "
+                         f"{TRACE_SAMPLE_SIZE}")
+    return np.frombuffer(bytes(data), dtype=TRACE_DTYPE).copy()
+
+
+def check_trace_rate(rate_hz: int, servo_rate_hz: float) -> int:
+    """The decimation servo_rate / rate; a rate that does not divide the servo rate is refused."""
+    ratio = servo_rate_hz / rate_hz if rate_hz > 0 else 0.0
+    if rate_hz <= 0 or ratio < 1.0 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        s = f"{servo_rate_hz:g}"
+        raise ScopeError(SdoAbortCode.VALUE_RANGE,
+                         f"trace rate {rate_hz} Hz must divide the servo rate {s} Hz exactly "
+                         f"(e.g. {servo_rate_hz:g}, {servo_rate_hz / 2:g} or "
+                         f"{servo_rate_hz / 4:g} Hz)")
+    return int(round(ratio))
+
+
+def check_frequency(freq_mhz: int, rate_hz: int) -> None:
+    """The sine must stay below the Nyquist limit of the trace: f < rate / 2."""
+    if freq_mhz >= rate_hz * 500:
+        raise ScopeError(SdoAbortCode.VALUE_TOO_HIGH,
+                         f"frequency {freq_mhz / 1000:g} Hz is at or above the Nyquist limit "
+                         f"{rate_hz / 2:g} Hz of the {rate_hz} Hz trace: lower the frequency "
+                         f"(0x2F20:2) or raise the trace rate (0x2F30:1)")
+
+
+class TraceBuffer:
+    """Fixed-capacity sample store (allocated once), read from an offset."""
+
+    def __init__(self, capacity: int = TRACE_CAPACITY) -> None:
+        self.capacity = int(capacity)
+        self._buf = np.zeros(self.capacity, dtype=TRACE_DTYPE)
+        self.recorded = 0
+
+    def clear(self) -> None:
+        self.recorded = 0
+
+    def append(self, cmd_um_s: float, act_um_s: float) -> None:
+        n = self.recorded
+        if n >= self.capacity:
+            return
+        self._buf[n] = (_round_i32(cmd_um_s), _round_i32(act_um_s))
+        self.recorded = n + 1
+
+    def read_bytes(self, offset: int, max_count: int) -> bytes:
+        """Up to ``max_count`` samples from ``offset`` (b"" at the end)."""
+        n = max(0, min(int(max_count), self.recorded - int(offset)))
+        return self._buf[offset:offset + n].tobytes()
+
+    def samples(self) -> np.ndarray:
+        return self._buf[:self.recorded].copy()
+
+
+def _round_i32(value: float) -> int:
+    if value != value:           # NaN
+        return 0
+    return max(_I32_LO, min(_I32_HI, int(round(value))))
+
+
+class Scope:
+    """Generator and trace state machine, stepped by the device in servo steps.
+
+    The device calls ``steps_to_event()`` to learn how many servo steps it may run before the
+    scope needs to look (a sample instant or the end of settling), runs them, then calls
+    ``advanced(n, offset_mm_s, act_vel_mm_s)``.
+    """
+
+    def __init__(self, servo_rate_hz: float, capacity: int = TRACE_CAPACITY) -> None:
+        rate = float(servo_rate_hz)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"servo rate must be > 0 Hz (got {rate})")
+        self.servo_rate_hz = rate
+        self.servo_dt_s = 1.0 / self.servo_rate_hz
+        self.trace = TraceBuffer(capacity)
+        self.status = GeneratorStatus.IDLE
+        self.read_offset = 0
+        self.amplitude_mm_s = 0.0
+        self.freq_hz = 0.0
+        self._omega_dt = 0.0
+        self._settle_steps = 0
+        self._decimation = 1
+        self._n_samples = 0
+        self._n = 0                  # servo steps since the start
+        self._next_sample_step = 0
+
+    # ---- control ---------------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self.status in (GeneratorStatus.SETTLING, GeneratorStatus.RECORDING)
+
+    @property
+    def steps_since_start(self) -> int:
+        return self._n
+
+    def start(self, amplitude_mm_s: float, freq_mhz: int, settle_ms: int, rate_hz: int,
+              n_samples: int) -> None:
+        """Start the generator (t = 0 now); the trace is cleared. Refusals raise ScopeError."""
+        decimation = check_trace_rate(rate_hz, self.servo_rate_hz)
+        check_frequency(freq_mhz, rate_hz)
+        if not 1 <= n_samples <= self.trace.capacity:
+            raise ScopeError(SdoAbortCode.VALUE_TOO_HIGH,
+                             f"sample count {n_samples} must be 1..{self.trace.capacity}")
+        self.amplitude_mm_s = float(amplitude_mm_s)
+        self.freq_hz = freq_mhz / 1000.0
+        self._omega_dt = 2.0 * math.pi * self.freq_hz * self.servo_dt_s
+        self._settle_steps = int(round(settle_ms / 1000.0 * self.servo_rate_hz))
+        self._decimation = decimation
+        self._n_samples = int(n_samples)
+        self._n = 0
+        self._next_sample_step = self._settle_steps + decimation
+        self.trace.clear()
+        self.read_offset = 0
+        self.status = (GeneratorStatus.SETTLING if self._settle_steps > 0
+                       else GeneratorStatus.RECORDING)
+
+    def stop(self) -> None:
+        """A write of 0 to the control: a run is aborted, a finished one goes back to idle."""
+        self.status = GeneratorStatus.ABORTED if self.running else GeneratorStatus.IDLE
+
+    def abort(self) -> None:
+        """The drive left the state or mode the generator needs (or faulted)."""
+        if self.running:
+            self.status = GeneratorStatus.ABORTED
+
+    # ---- stepping --------------------------------------------------------------------------
+    def sine_mm_s(self, step: float) -> float:
+        """A sin(2 pi f t) at t = ``step`` servo periods after the start."""
+        return self.amplitude_mm_s * math.sin(self._omega_dt * step)
+
+    def steps_to_event(self) -> int:
+        """Servo steps until the next sample instant or the end of settling (>= 1)."""
+        if self.status is GeneratorStatus.SETTLING:
+            return max(1, self._settle_steps - self._n)
+        return max(1, self._next_sample_step - self._n)
+
+    def advanced(self, n_steps: int, offset_mm_s: float, act_vel_mm_s: float) -> bool:
+        """The axis ran ``n_steps`` more steps; returns True when the run has just ended."""
+        if not self.running:
+            return False
+        self._n += int(n_steps)
+        if self.status is GeneratorStatus.SETTLING:
+            if self._n >= self._settle_steps:
+                self.status = GeneratorStatus.RECORDING
+            return False
+        if self._n >= self._next_sample_step:
+            cmd = offset_mm_s + self.sine_mm_s(self._n)
+            self.trace.append(cmd * 1000.0, act_vel_mm_s * 1000.0)
+            self._next_sample_step += self._decimation
+            if self.trace.recorded >= self._n_samples:
+                self.status = GeneratorStatus.DONE
+                return True
+        return False
+
+    # ---- reading ---------------------------------------------------------------------------
+    def set_read_offset(self, offset: int) -> None:
+        if offset > self.trace.recorded:
+            raise ScopeError(SdoAbortCode.VALUE_TOO_HIGH,
+                             f"read offset {offset} is beyond the buffer: {self.trace.recorded} "
+                             f"samples recorded (0x2F30:3)")
+        self.read_offset = int(offset)
+
+    def read(self, max_count: int) -> bytes:
+        """Packed samples from the read offset, at most ``max_count``; the offset advances."""
+        data = self.trace.read_bytes(self.read_offset, max_count)
+        self.read_offset += len(data) // TRACE_SAMPLE_SIZE
+        return data
