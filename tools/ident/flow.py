@@ -19,7 +19,7 @@ from tools.ident.simulate import Gains, PlantModel, Trajectory
 from tools.ident.zn import ultimate_gain, zn_pd
 
 __all__ = ["SET_NAMES", "mean_load", "optimize_document", "gains_from_document",
-           "comparison_rows", "reduction_vs_zn"]
+           "comparison_rows", "reduction_vs_zn", "reduction_text"]
 
 SET_NAMES = ("fibonacci", "ziegler_nichols", "heuristic")
 
@@ -99,3 +99,19 @@ def comparison_rows(comparison: list[dict]) -> list[str]:
                      f"{_fmt(c['kaff_s'] * 1e3, '9.2f')} {_fmt(c['settling_ms'], '13.1f')} "
                      f"{_fmt(c['overshoot_pct'], '13.1f')} {_fmt(c['tracking_mse'], '20.3e')}")
     return lines
+
+
+_LABELS = {"settling_ms": "settling time", "overshoot_pct": "overshoot",
+           "tracking_mse": "tracking error (MSE)"}
+
+
+def reduction_text(reduction: dict) -> str:
+    """One line: each figure of the Fibonacci set against Ziegler-Nichols, in percent."""
+    parts = []
+    for k, v in reduction.items():
+        label = _LABELS.get(k, k)
+        if v is None:
+            parts.append(f"{label} -")
+        else:
+            parts.append(f"{label} {abs(v):.0f} % {'lower' if v >= 0 else 'higher'}")
+    return "Fibonacci set against Ziegler-Nichols: " + ", ".join(parts)

@@ -5,6 +5,8 @@ Each job writes its files into an output folder atomically and returns its docum
 identify   sweep with the drive's generator and trace -> model.json, bode.png
 optimize   Fibonacci tuning + Ziegler-Nichols + heuristic on model.json -> gains.json,
            tuning_rounds.png
+validate   the gain sets on the drive over CANopen at the SYNC period (tools.cyclic): step
+           response and tracking cost -> comparison.json, step_responses.png
 
 The drive is left as found: the generator is stopped and the power stage switched off after the
 sweep, also when the sweep fails or is interrupted.
@@ -28,7 +30,7 @@ from tools.ident.sweep_canopen import GEN_INDEX, prepare_drive, sweep_over_canop
 from tools.ident.tffit import Datasheet, TfFit
 from tools.link import LinkError
 
-__all__ = ["identify_job", "optimize_job"]
+__all__ = ["identify_job", "optimize_job", "validate_job"]
 
 Progress = Callable[[str], None]
 
@@ -90,4 +92,41 @@ def optimize_job(plant: PlantModel, out_dir: Path, cfg: TuneConfig = TuneConfig(
     plots.tuning_rounds(out_dir / "tuning_rounds.png", tuned)
     doc["files"] = [str(out_dir / "gains.json"), str(out_dir / "tuning_rounds.png")]
     progress(f"{tuned.evaluations} cost evaluations, cost {tuned.cost_rad2:.3e} rad^2")
+    return doc
+
+
+def validate_job(bus, node_id: int, out_dir: Path, gain_sets: dict, *, interface_desc: str,
+                 lockstep: bool, trajectories=None, step_rad: float = 0.1,
+                 settle_s: float = 0.3, period_s: float = 0.001,
+                 progress: Progress = lambda line: None) -> dict:
+    """Run every gain set on the drive (CSV over PDOs at the SYNC period) and compare them."""
+    from tools.cyclic import CyclicCsvRuntime
+    from tools.ident.flow import reduction_vs_zn
+    from tools.ident.pipeline import default_trajectories
+    from tools.ident.validate import validate_over_canopen
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trajs = trajectories if trajectories is not None else default_trajectories(period_s)
+    wall0 = time.perf_counter()
+    progress(f"validating {', '.join(gain_sets)} on node {node_id} over CANopen: CSV, "
+             f"{period_s * 1e3:g} ms SYNC, step {step_rad:g} rad and {len(trajs)} moves each")
+    with CyclicCsvRuntime(bus, node_id, period_s, lockstep=lockstep,
+                          interface_desc=interface_desc) as rt:
+        comparison = validate_over_canopen(rt, gain_sets, trajs, step_rad, settle_s,
+                                           plot_path=out_dir / "step_responses.png")
+        stats = rt.stats
+    for c in comparison:
+        progress(f"{c['name']}: settling {c['settling_ms']:.1f} ms, overshoot "
+                 f"{c['overshoot_pct']:.1f} %, tracking MSE {c['tracking_mse']:.3e} rad^2")
+    doc = {"kind": "servotune.validation", "comparison": comparison,
+           "reduction_vs_zn_pct": reduction_vs_zn(comparison),
+           "step_rad": step_rad, "settle_s": settle_s, "period_s": period_s,
+           "trajectories": [t.name for t in trajs],
+           "last_run_cycles": {"cycles": stats.cycles, "tpdo_missing": stats.tpdo_missing,
+                               "late_cycles": stats.late_cycles,
+                               "compute_max_ms": stats.compute_max_s * 1e3,
+                               "wall_s": stats.wall_s},
+           "wall_s": time.perf_counter() - wall0,
+           "files": [str(out_dir / "comparison.json"), str(out_dir / "step_responses.png")]}
+    atomic_write_json(out_dir / "comparison.json", doc)
     return doc
