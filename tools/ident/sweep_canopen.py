@@ -119,10 +119,11 @@ def sweep_plan(cfg: SweepConfig, rate_hz: float, capacity: int) -> list[tuple[fl
 def _refusal(link, exc: SdoAbortError, what: str) -> SweepRefused:
     if exc.code == 0x08000022:
         sw = link.statusword()
+        mode = link.read_object(0x6061, 0, I8)
         return SweepRefused(
-            f"{link.description} refused {what}: the drive is in {state_name(sw)} (statusword "
-            f"0x{sw:04X}); the generator runs only in OPERATION ENABLED in velocity mode (PV or "
-            "CSV)")
+            f"{link.description} refused {what} (abort 0x08000022, present device state): the "
+            f"drive is in {state_name(sw)} (statusword 0x{sw:04X}) in mode {mode}; the "
+            "generator runs only in OPERATION ENABLED in velocity mode (PV 3 or CSV 9)")
     where = f"0x{exc.index:04X}:{exc.subindex:02X}"
     hint = {
         (GEN_INDEX, 2): "the frequency is at or above the trace's Nyquist limit (rate / 2)",
