@@ -78,6 +78,7 @@ from drive_emulator.dictionary import (FEED_INDEX, GENERATOR_INDEX, LOAD_INDEX,
                                        MODE_CSV, MODE_PP, MODE_PV, SAVE_INDEX, SAVE_SIGNATURE,
                                        STAGING_INDEX, SUPPORTED_DRIVE_MODES, SUPPORTED_MODES,
                                        TEST_RUN_INDEX, TEST_RUN_MODE, TRACE_INDEX,
+                                       ZHAO_SUPPORTED_DRIVE_MODES, ZHAO_SUPPORTED_MODES,
                                        build_dictionary)
 from drive_emulator.log import LOG_RECORD_SIZE, LogRangeError
 from drive_emulator.params import (MAX_TORQUE_SPEC, PARAMETERS, ParamError, factory_raw,
@@ -85,6 +86,7 @@ from drive_emulator.params import (MAX_TORQUE_SPEC, PARAMETERS, ParamError, fact
 from drive_emulator.plant import Plant
 from drive_emulator.programs import ProgramError, TestRunConfig
 from drive_emulator.scope import Scope, ScopeError, check_frequency, check_trace_rate
+from drive_emulator.zhao_axis import ZHAO_SERVO_RATE_HZ, ZhaoAxis
 
 TIMING_MODES = ("sync", "realtime", "free")
 LOG_CAPACITY_RECORDS = 20000
@@ -264,9 +266,10 @@ class DriveEmulator:
         self.counters = DeviceCounters()
         self.dictionary: ObjectDictionary = build_dictionary(self.node_id)
         od = self.dictionary
-        self._supported_modes = SUPPORTED_MODES
-        od.set(0x6502, SUPPORTED_DRIVE_MODES)
-        od.set((FEED_INDEX, 1), int(round(self.plant.transmission.lead_mm * 1000.0)))
+        self._zhao = self.plant.is_zhao
+        self._supported_modes = ZHAO_SUPPORTED_MODES if self._zhao else SUPPORTED_MODES
+        od.set(0x6502, ZHAO_SUPPORTED_DRIVE_MODES if self._zhao else SUPPORTED_DRIVE_MODES)
+        od.set((FEED_INDEX, 1), int(round(self.plant.bus_lead_mm * 1000.0)))
         # values right after the build: what a reset restores
         self._factory_values = {(e.index, e.subindex): od.get((e.index, e.subindex))
                                 for e in od}
@@ -277,11 +280,12 @@ class DriveEmulator:
         self._staged: dict[int, int] = {}
         self._staging = False
         self._pending_raw: dict[int, int] | None = None
-        self.axis = ServoAxis(self.plant, params_from_raw(raw), seed=seed,
-                              log_capacity=LOG_CAPACITY_RECORDS)
+        axis_class = ZhaoAxis if self._zhao else ServoAxis
+        self.axis = axis_class(self.plant, params_from_raw(raw), seed=seed,
+                               log_capacity=LOG_CAPACITY_RECORDS)
         self.axis.statusword_provider = self._statusword
         self.axis.set_log_period(log_period_ms)
-        self._servo_rate_hz = self.plant.drive.servo_rate_hz
+        self._servo_rate_hz = ZHAO_SERVO_RATE_HZ if self._zhao else self.plant.drive.servo_rate_hz
         self._servo_period_us = 1e6 / self._servo_rate_hz
         self._scope = Scope(self._servo_rate_hz)
         self._vel_offset_mm_s = 0.0
@@ -579,9 +583,12 @@ class DriveEmulator:
             k = min(n_steps - done, scope.steps_to_event())
             base = scope.steps_since_start
             offset = self._vel_offset_mm_s
-            for j in range(k):
-                axis.set_velocity_target(offset + scope.sine_mm_s(base + j + 0.5))
-                axis.run_steps(1)
+            if self._zhao:
+                axis.run_steps(k)              # the axis adds the sine, exact between steps
+            else:
+                for j in range(k):
+                    axis.set_velocity_target(offset + scope.sine_mm_s(base + j + 0.5))
+                    axis.run_steps(1)
             done += k
             if scope.advanced(k, offset, axis.act_vel_mm_s):
                 self._scope_end()
@@ -979,6 +986,8 @@ class DriveEmulator:
     def _scope_end(self) -> None:
         """The generator stopped (done or aborted): the command is 0x60FF (the offset) again."""
         axis = self.axis
+        if self._zhao:
+            axis.stop_sine()
         axis.set_velocity_target(self._vel_offset_mm_s)
         axis.velocity_accel_mm_s2 = (self.dictionary.get(0x6083) / 1000.0
                                      if self._mode == MODE_PV else 0.0)
@@ -1005,6 +1014,8 @@ class DriveEmulator:
             raise SdoAbortError(exc.abort_code, GENERATOR_INDEX, 4, str(exc)) from None
         # the command is exactly 0x60FF + the sine: no PV ramp while the generator runs
         self.axis.velocity_accel_mm_s2 = 0.0
+        if self._zhao:
+            self.axis.start_sine(scope.amplitude_mm_s, scope.freq_hz)
 
     def _on_generator_frequency(self, value: int) -> None:
         try:
@@ -1049,7 +1060,7 @@ class DriveEmulator:
             return max(lo, min(hi, int(round(value))))
 
         i32, i16 = (-(2**31), 2**31 - 1), (-(2**15), 2**15 - 1)
-        counts_per_mm = self.plant.sensor.encoder_counts_per_rev / self.plant.transmission.lead_mm
+        counts_per_mm = self.plant.sensor.encoder_counts_per_rev / self.plant.bus_lead_mm
         live = {
             0x6041: self._statusword,
             0x6062: lambda: clamp(axis.cmd_pos_mm * 1000.0, *i32),

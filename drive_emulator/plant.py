@@ -11,9 +11,12 @@ name. ``Plant`` bundles them and reads/writes the plant TOML file::
                    cogging_cycles_per_rev, noise_pct, seed
     [sensor]       encoder_counts_per_rev, velocity_filter_hz, torque_noise_pct
     [drive]        servo_rate_hz, overspeed_rpm
+    [model]        kind: "cascade" (default: ServoAxis on the sections above) or "zhao"
+    [zhao]         the drive_emulator.zhao.ZhaoParams fields, noise_radps, load_inertia_kgm2,
+                   lead_mm (used by kind "zhao" only)
 
 Keys left out take the default plant's values; unknown keys, wrong types and impossible values
-raise ``PlantError`` with one line naming the key.
+raise ``PlantError`` with one line naming the key. A file without [model] is a cascade plant.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from drive_emulator.zhao import ZhaoParams
 
 
 class PlantError(ValueError):
@@ -133,6 +138,63 @@ class DriveHwParams:
     computation_delay_cycles: int = 1
 
 
+MODEL_KINDS = ("cascade", "zhao")
+
+
+@dataclass(frozen=True, slots=True)
+class ModelParams:
+    """Which simulation stands behind the drive.
+
+    | field | unit | default | meaning |
+    |---|---|---|---|
+    | kind | - | "cascade" | "cascade": the 400 W cascade (ServoAxis, sections motor..drive); "zhao": the velocity-mode drive of seed 000 section 3 (ZhaoAxis, section zhao) |
+    """
+
+    kind: str = "cascade"
+
+
+_Z = ZhaoParams()
+
+
+@dataclass(frozen=True, slots=True)
+class ZhaoPlantParams:
+    """The "zhao" drive (drive_emulator.zhao, Table 3 defaults) plus its bus-side facts.
+
+    The first eleven fields are those of ``ZhaoParams`` (same names, units and defaults; see
+    drive_emulator/zhao.py). Added here:
+
+    | field | unit | default | meaning |
+    |---|---|---|---|
+    | noise_radps | rad/s | 0.05 | standard deviation of the measured-velocity noise |
+    | load_inertia_kgm2 | kg m^2 | 0 | load inertia on the shaft (adds to J') |
+    | lead_mm | mm | 20 | screw lead: linear travel per motor revolution (bus units, 0x6092) |
+    """
+
+    current_gain_kpi: float = _Z.current_gain_kpi
+    torque_constant_nm_per_a: float = _Z.torque_constant_nm_per_a
+    current_feedback_v_per_a: float = _Z.current_feedback_v_per_a
+    stator_resistance_ohm: float = _Z.stator_resistance_ohm
+    stator_inductance_h: float = _Z.stator_inductance_h
+    back_emf_v_s_per_rad: float = _Z.back_emf_v_s_per_rad
+    rotor_inertia_kgm2: float = _Z.rotor_inertia_kgm2
+    speed_feedback_v_s_per_rad: float = _Z.speed_feedback_v_s_per_rad
+    speed_gain_kpv: float = _Z.speed_gain_kpv
+    speed_integral_kiv: float = _Z.speed_integral_kiv
+    command_v_per_radps: float = _Z.command_v_per_radps
+    noise_radps: float = 0.05
+    load_inertia_kgm2: float = 0.0
+    lead_mm: float = 20.0
+
+    @property
+    def params(self) -> ZhaoParams:
+        """The model's physical parameters as ``ZhaoParams``."""
+        return ZhaoParams(**{f.name: getattr(self, f.name)
+                             for f in dataclasses.fields(ZhaoParams)})
+
+
+_ZHAO_MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(ZhaoParams))
+assert _ZHAO_MODEL_FIELDS == tuple(f.name for f in dataclasses.fields(ZhaoPlantParams))[:11]
+
 _SECTIONS: dict[str, type] = {
     "motor": MotorParams,
     "transmission": TransmissionParams,
@@ -140,6 +202,8 @@ _SECTIONS: dict[str, type] = {
     "disturbance": DisturbanceParams,
     "sensor": SensorParams,
     "drive": DriveHwParams,
+    "model": ModelParams,
+    "zhao": ZhaoPlantParams,
 }
 
 
@@ -153,6 +217,8 @@ class Plant:
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     drive: DriveHwParams = field(default_factory=DriveHwParams)
+    model: ModelParams = field(default_factory=ModelParams)
+    zhao: ZhaoPlantParams = field(default_factory=ZhaoPlantParams)
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -240,10 +306,22 @@ class Plant:
     def rad_per_mm(self) -> float:
         return 2.0 * math.pi / self.transmission.lead_mm
 
+    @property
+    def is_zhao(self) -> bool:
+        return self.model.kind == "zhao"
+
+    @property
+    def bus_lead_mm(self) -> float:
+        """The screw lead that converts the bus units (um, um/s) to motor angle: the zhao
+        section's lead_mm for kind zhao, transmission.lead_mm for the cascade."""
+        return self.zhao.lead_mm if self.is_zhao else self.transmission.lead_mm
+
 
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
@@ -265,6 +343,10 @@ def _build_section(name: str, cls: type, values: dict[str, Any]) -> Any:
 
 def _coerce(where: str, default: Any, value: Any) -> Any:
     """Check a TOML value against the type of the field's default."""
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise PlantError(f"{where}: must be a string (got {value!r})")
+        return value
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)):
             raise PlantError(f"{where}: must be a list of numbers (got {value!r})")
@@ -291,7 +373,25 @@ def _check(where: str, ok: bool, rule: str, got: Any) -> None:
         raise PlantError(f"{where}: {rule} (got {shown})")
 
 
+def _validate_model(p: Plant) -> None:
+    kind = p.model.kind
+    if not isinstance(kind, str) or kind not in MODEL_KINDS:
+        raise PlantError(f"model.kind: must be one of {', '.join(repr(k) for k in MODEL_KINDS)} "
+                         f"(got {kind!r})")
+    z = p.zhao
+    for f in dataclasses.fields(z):
+        v = getattr(z, f.name)
+        where = f"zhao.{f.name}"
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise PlantError(f"{where}: must be a finite number (got {v!r})")
+        if f.name in ("speed_integral_kiv", "noise_radps", "load_inertia_kgm2"):
+            _check(where, v >= 0, "must be >= 0", v)
+        else:
+            _check(where, v > 0, "must be > 0", v)
+
+
 def _validate(p: Plant) -> None:
+    _validate_model(p)
     m, t, ld, d, s, dr = p.motor, p.transmission, p.load, p.disturbance, p.sensor, p.drive
     for sec_name, sec in (("motor", m), ("transmission", t), ("load", ld), ("disturbance", d),
                           ("sensor", s), ("drive", dr)):

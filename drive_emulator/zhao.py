@@ -197,6 +197,35 @@ class ZhaoDrive:
         self._a = a
         self._b = b
 
+    def discretisation(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Ad, g0) of one step with the command held: x' = Ad x + g0 vel_cmd (copies).
+
+        State x = [z, i, omega, theta]: velocity-error integral [V s], current [A], rotor
+        speed [rad/s], rotor angle [rad].
+        """
+        return self._ad.copy(), self._g0.copy()
+
+    def sine_input_vectors(self, freq_hz: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """The exact step with a sine command of ``freq_hz`` (the generator's oscillator).
+
+        With the command vel_cmd(t) = u + s(t), s = A sin(w t), and c = A cos(w t) at the
+        step's start, one step is ``x' = Ad x + g0 u + gs s + gc c`` and the oscillator turns
+        by w T: ``s' = s cos_wt + c sin_wt``, ``c' = c cos_wt - s sin_wt``. Returns
+        (gs, gc, cos_wt, sin_wt), from the exponential of the system augmented with (s, c),
+        as ``run_sine`` uses; the sine is integrated exactly between the steps.
+        """
+        if not (math.isfinite(freq_hz) and freq_hz >= 0):
+            raise ZhaoModelError(f"sine frequency must be >= 0 Hz, got {freq_hz}")
+        w = 2.0 * math.pi * freq_hz
+        m = np.zeros((6, 6))
+        m[:4, :4] = self._a
+        m[:4, 4] = self._b
+        m[4, 5] = w
+        m[5, 4] = -w
+        e = expm(m * self.period_s)
+        return (e[:4, 4].copy(), e[:4, 5].copy(), math.cos(w * self.period_s),
+                math.sin(w * self.period_s))
+
     def transfer_function(self) -> tuple[np.ndarray, np.ndarray]:
         """(num, den) of the true omega / vel_cmd at the present load inertia."""
         return transfer_function(self.params, self.load_inertia_kgm2)

@@ -122,3 +122,54 @@ def test_direct_construction_with_a_float_for_an_integer_field_is_refused():
     from drive_emulator.plant import SensorParams
     with pytest.raises(PlantError, match="sensor.encoder_counts_per_rev: must be an integer"):
         Plant(sensor=SensorParams(encoder_counts_per_rev=1000.5))
+
+
+# ---- [model] kind and the [zhao] section --------------------------------------------------------
+ZHAO_TOML = Path(__file__).resolve().parents[2] / "drive_emulator" / "zhao_plant.toml"
+
+
+def test_plant_without_model_section_is_cascade():
+    assert Plant.default().model.kind == "cascade"
+    assert not Plant.from_toml(DEFAULT_TOML).is_zhao
+
+
+def test_zhao_kind_parses_with_defaults_equal_to_zhao_params():
+    from drive_emulator.zhao import ZhaoParams
+    plant = Plant.from_dict({"model": {"kind": "zhao"}})
+    assert plant.is_zhao
+    assert plant.zhao.params == ZhaoParams()
+    assert (plant.zhao.noise_radps, plant.zhao.load_inertia_kgm2, plant.zhao.lead_mm) \
+        == (0.05, 0.0, 20.0)
+
+
+def test_shipped_zhao_example_is_the_table3_default():
+    assert Plant.from_toml(ZHAO_TOML) == Plant.from_dict({"model": {"kind": "zhao"}})
+
+
+def test_zhao_plant_round_trips_through_toml(tmp_path):
+    plant = Plant.from_dict({"model": {"kind": "zhao"},
+                             "zhao": {"speed_gain_kpv": 3.5, "noise_radps": 0,
+                                      "load_inertia_kgm2": 2.5e-3, "lead_mm": 10}})
+    f = tmp_path / "z.toml"
+    f.write_text(plant.to_toml())
+    back = Plant.from_toml(f)
+    assert back == plant
+    assert back.zhao.params.speed_gain_kpv == 3.5
+    assert back.bus_lead_mm == 10.0
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"model": {"kind": "bogus"}}, "model.kind: must be one of 'cascade', 'zhao'"),
+    ({"model": {"kind": 1}}, "model.kind: must be a string"),
+    ({"model": {"knd": "zhao"}}, "model.knd: unknown key"),
+    ({"zhao": {"stator_resistnce_ohm": 1.0}}, "zhao.stator_resistnce_ohm: unknown key"),
+    ({"zhao": {"lead_mm": 0.0}}, "zhao.lead_mm: must be > 0"),
+    ({"zhao": {"noise_radps": -0.1}}, "zhao.noise_radps: must be >= 0"),
+    ({"zhao": {"speed_integral_kiv": -1.0}}, "zhao.speed_integral_kiv: must be >= 0"),
+    ({"zhao": {"rotor_inertia_kgm2": "big"}}, "zhao.rotor_inertia_kgm2: must be a number"),
+])
+def test_bad_model_or_zhao_values_refused_naming_the_key(data, message):
+    with pytest.raises(PlantError) as info:
+        Plant.from_dict(data)
+    assert str(info.value).startswith(message)
+    assert "\n" not in str(info.value)
