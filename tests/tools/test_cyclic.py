@@ -8,6 +8,7 @@ commands are recomputed by firmware_py.pdff.pdff_reference from the positions in
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -19,8 +20,11 @@ import pytest
 
 from drive_emulator import DriveEmulator
 from drive_emulator.device import State
+from drive_emulator.plant import Plant
+from drive_emulator.zhao import ZhaoDrive, ZhaoParams
 from firmware_py.pdff import PdffError, pdff_reference
 from tools.cyclic import BlockStopped, CyclicCsvRuntime, DriveFault, GainError, SetupError
+from tools.ident.pipeline import run_on_drive
 from tools.ident.simulate import Gains, Trajectory, move_345
 from tools.link import DriveLost
 
@@ -287,3 +291,67 @@ def test_drive_fault_mid_run_raises_drive_fault_with_the_emcy_code_and_restores_
         rt.close()
     assert od.get(0x60FF) == 0
     assert [od.get(k) for k in keys] == before
+
+
+# ---- the zhao plant: the CANopen loop equals the in-process reference ------------------------
+
+ZHAO_LOAD_KGM2 = 1.6e-3
+Q_RAD = 2.0 * math.pi / 2 ** 20           # one encoder count (0x6063)
+DU_RADPS = 2.0 * math.pi / FEED_UM        # one um/s of 0x60FF, in rad/s at the motor
+
+
+def zhao_plant(params: ZhaoParams, noise_radps: float, load_kgm2: float) -> Plant:
+    section = dataclasses.asdict(params)
+    section.update(noise_radps=noise_radps, load_inertia_kgm2=load_kgm2, lead_mm=LEAD_MM)
+    return Plant.from_dict({"model": {"kind": "zhao"}, "zhao": section})
+
+
+def quantisation_bound_rad(params: ZhaoParams, load_kgm2: float, gains: Gains,
+                           n: int = 3000) -> float:
+    """Worst |measured position over the bus - reference| the two quantisations allow.
+
+    The difference of the two loops is the linear closed loop (drive model at 1 kHz, the PD law,
+    one cycle of delay) driven by the measurement error m_k of the encoder (0x6063 floors: m in
+    (-q, 0]) and the rounding r_k of the command to 1 um/s (|r| <= du / 2). With h_m and h_r the
+    loop's impulse responses from each to the true position, |difference of measured positions|
+    <= (sum |h_m| + 1) q + sum |h_r| du / 2 (no saturation, which the test checks).
+    """
+    def impulse(into_measurement: bool) -> np.ndarray:
+        drive = ZhaoDrive(params, rate_hz=1000.0, noise_radps=0.0, load_inertia_kgm2=load_kgm2)
+        pending, y_prev, out = 0.0, None, np.empty(n)
+        for k in range(n):
+            p = drive.position_rad
+            y = p + (1.0 if into_measurement and k == 1 else 0.0)
+            y_prev = y if y_prev is None else y_prev
+            u = -gains.kp_per_s * y - gains.kd * (y - y_prev) / 0.001
+            y_prev = y
+            out[k] = p
+            pending, applied = u + (0.0 if into_measurement or k else 1.0), pending
+            drive.step(applied)
+        assert abs(out[-1]) < 1e-12                  # decayed: the sum is complete
+        return out
+
+    h_m, h_r = impulse(True), impulse(False)
+    return (np.sum(np.abs(h_m)) + 1.0) * Q_RAD + np.sum(np.abs(h_r)) * DU_RADPS / 2.0
+
+
+@pytest.mark.parametrize("gains", [Gains(386.2, 2.046, 0.00278), Gains(310.3, 0.762, 0.0)])
+def test_zhao_loop_over_canopen_equals_run_on_drive_within_bus_quantisation(gains):
+    params = ZhaoParams()
+    r = Rig(plant=zhao_plant(params, 0.0, ZHAO_LOAD_KGM2))
+    try:
+        traj = move_345("m", 1.0, 0.15)
+        with r.runtime() as rt:
+            assert rt.feed_source == "0x6092" and rt.feed_um_per_rev == FEED_UM
+            bus = rt.run(traj, gains)
+    finally:
+        r.close()
+    ref = run_on_drive(ZhaoDrive(params, rate_hz=1000.0, noise_radps=0.0,
+                                 load_inertia_kgm2=ZHAO_LOAD_KGM2), gains, traj)
+    assert bus.saturated_cycles == 0 and ref.saturated_cycles == 0
+    bound = quantisation_bound_rad(params, ZHAO_LOAD_KGM2, gains)
+    assert bound < 1e-4                               # a few counts: the comparison is tight
+    diff = np.abs(bus.act_pos_rad - ref.act_pos_rad)
+    assert np.max(diff) <= bound, (np.max(diff), bound)
+    # and the loop moved: the comparison is not between two axes standing still
+    assert np.max(np.abs(bus.act_pos_rad)) > 0.9

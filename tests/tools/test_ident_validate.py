@@ -6,6 +6,7 @@ Only directions are asserted (which set settles faster, tracks better), never ti
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -14,9 +15,13 @@ import numpy as np
 import pytest
 
 from drive_emulator import DriveEmulator
+from drive_emulator.plant import Plant
+from drive_emulator.zhao import ZhaoParams
 from tools.cyclic import CyclicCsvRuntime
 from tools.ident import IdentError
+from tools.ident.pipeline import default_trajectories, run_offline
 from tools.ident.simulate import Gains, move_345
+from tools.ident.validate import validate_over_canopen
 
 NODE = 4
 _channels = itertools.count()
@@ -77,7 +82,6 @@ def test_cascade_stiffer_set_settles_faster_and_tracks_better_than_a_soft_one(ma
 
 
 def validate(rt, sets, trajs, responses=None):
-    from tools.ident.validate import validate_over_canopen
     return validate_over_canopen(rt, sets, trajs, step_rad=0.1, settle_s=0.3,
                                  responses=responses)
 
@@ -94,3 +98,23 @@ def test_bad_gain_sets_are_refused_before_any_frame(make_runtime, sets, match):
         validate(rt, sets, [move_345("a", 0.5, 0.1)])
     master = {0x080, 0x400 + NODE, 0x600 + NODE}
     assert not master.intersection(_drain(lbus))
+
+
+def test_zhao_fibonacci_set_beats_ziegler_nichols_over_canopen(make_runtime, tmp_path):
+    doc = run_offline(include_stroke=False)
+    sets = {c["name"]: Gains(c["kp_per_s"], c["kd"], c["kaff_s"]) for c in doc["comparison"]}
+    assert set(sets) == {"fibonacci", "ziegler_nichols"}
+    section = dataclasses.asdict(ZhaoParams())       # the drive run_offline identifies
+    section.update(load_inertia_kgm2=doc["validation_load_inertia_kgm2"])   # noise on (0.05)
+    plant = Plant.from_dict({"model": {"kind": "zhao"}, "zhao": section})
+    rt, emulator, _ = make_runtime(plant=plant)
+    responses = {}
+    rows = validate_over_canopen(rt, sets, default_trajectories(), step_rad=0.1, settle_s=0.3,
+                                 plot_path=tmp_path / "fig12.png", responses=responses)
+    fib, zn = ({r["name"]: r for r in rows}[n] for n in ("fibonacci", "ziegler_nichols"))
+    assert fib["settling_ms"] < zn["settling_ms"]
+    assert fib["overshoot_pct"] < zn["overshoot_pct"]
+    assert fib["tracking_mse"] < zn["tracking_mse"]
+    assert (tmp_path / "fig12.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(responses) == set(sets)
+    assert emulator.dictionary.get(0x603F) == 0
