@@ -23,7 +23,8 @@ from drive_emulator.device import State
 from drive_emulator.plant import Plant
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams
 from firmware_py.pdff import PdffError, pdff_reference
-from tools.cyclic import BlockStopped, CyclicCsvRuntime, DriveFault, GainError, SetupError
+from tools.cyclic import (BlockStopped, CyclicCsvRuntime, CyclicError, DriveFault, GainError,
+                          SetupError)
 from tools.ident.pipeline import run_on_drive
 from tools.ident.simulate import Gains, Trajectory, move_345
 from tools.link import DriveLost
@@ -355,3 +356,29 @@ def test_zhao_loop_over_canopen_equals_run_on_drive_within_bus_quantisation(gain
     assert np.max(diff) <= bound, (np.max(diff), bound)
     # and the loop moved: the comparison is not between two axes standing still
     assert np.max(np.abs(bus.act_pos_rad)) > 0.9
+
+
+def test_rpdo3_not_synchronous_is_mapped_for_the_run_and_restored_after(rig):
+    od = rig.emulator.dictionary
+    od.set((0x1402, 2), 255)                 # a master left RPDO3 event-driven
+    with rig.runtime() as rt:
+        assert od.get((0x1402, 2)) == 1 and od.get((0x1602, 1)) == 0x60FF0020
+        res = rt.run(move_345("m", 0.2, 0.2, dwell_s=0.05), MODERATE)
+    assert abs(res.act_pos_rad[-1] - 0.2) < 0.02
+    assert od.get((0x1402, 2)) == 255 and not od.get((0x1402, 1)) & (1 << 31)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"period_s": 0.0}, "period_s"),
+    ({"period_s": math.nan}, "period_s"),
+    ({"period_s": 1.5e-6}, "whole number of microseconds"),
+    ({"lead_mm": -1.0}, "lead_mm"),
+    ({"lost_after_cycles": 0}, "lost_after_cycles"),
+])
+def test_constructor_refuses_bad_settings_with_the_setting_named(kwargs, match):
+    bus = can.Bus(interface="virtual", channel=f"cyclic-bad-{next(_channels)}")
+    try:
+        with pytest.raises(CyclicError, match=match):
+            CyclicCsvRuntime(bus, NODE, **kwargs)
+    finally:
+        bus.shutdown()
