@@ -1,0 +1,110 @@
+"""`servotune demo --scenario identify` and `servotune validate`: the whole seed 000 flow over
+CANopen on the emulated zhao drive, as a user runs it."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import subprocess
+import sys
+
+import can
+import pytest
+
+from drive_emulator import DriveEmulator
+from drive_emulator.plant import Plant
+from tools.cli import main
+
+_channels = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "demo", "--scenario", "identify", "--json",
+         "--out", str(out)], capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout), out / "identify"
+
+
+def test_demo_identify_json_has_the_documented_keys(demo):
+    doc, _ = demo
+    for key in ("fit.max_amp_err_db", "fit.max_phase_err_deg", "gains.kp", "gains.kd",
+                "gains.kaff"):
+        assert isinstance(doc[key], float) and math.isfinite(doc[key]), key
+    assert doc["fit"]["max_amp_err_db"] == doc["fit.max_amp_err_db"]
+    assert doc["gains"]["kp"] == doc["gains.kp"]
+    names = [c["name"] for c in doc["comparison"]]
+    assert names == ["fibonacci", "ziegler_nichols", "heuristic"]
+    for c in doc["comparison"]:
+        assert {"name", "settling_ms", "overshoot_pct", "tracking_mse"} <= set(c)
+
+
+def test_demo_identify_fit_is_within_the_papers_bounds(demo):
+    doc, _ = demo
+    assert doc["fit.max_amp_err_db"] < 0.5
+    assert doc["fit.max_phase_err_deg"] < 6.0
+
+
+def test_tuned_set_beats_ziegler_nichols_on_the_emulator_over_canopen(demo):
+    doc, _ = demo
+    by = {c["name"]: c for c in doc["comparison"]}
+    fib, zn = by["fibonacci"], by["ziegler_nichols"]
+    assert fib["settling_ms"] < zn["settling_ms"]
+    assert fib["overshoot_pct"] < zn["overshoot_pct"]
+    assert fib["tracking_mse"] < zn["tracking_mse"]
+    assert doc["reduction_vs_zn_pct"]["tracking_mse"] > 0
+
+
+def test_demo_identify_writes_every_file_it_names(demo):
+    doc, folder = demo
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["bode.png", "comparison.json", "gains.json", "model.json",
+                     "step_responses.png", "tuning_rounds.png"]
+    for f in doc["files"]:
+        assert f.endswith(tuple(names))
+    assert json.loads((folder / "comparison.json").read_text())["comparison"] == doc["comparison"]
+
+
+def _zhao_emulator(channel: str, load: float = 1.5e-3) -> tuple[DriveEmulator, can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    plant = Plant.from_dict({"model": {"kind": "zhao"}, "zhao": {"load_inertia_kgm2": load}})
+    return DriveEmulator(bus, node_id=2, plant=plant, timing="sync").start(), bus
+
+
+def test_validate_command_runs_the_sets_it_is_given_and_writes_the_comparison(demo, tmp_path,
+                                                                              capsys):
+    _, folder = demo
+    (tmp_path / "gains.json").write_text((folder / "gains.json").read_text())
+    channel = f"validate-cli-{next(_channels)}"
+    emulator, bus = _zhao_emulator(channel)
+    try:
+        rc = main(["validate", "-i", "virtual", "-c", channel, "-n", "2", "--lockstep",
+                   "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic",
+                   "--json", "-q"])
+    finally:
+        emulator.stop()
+        bus.shutdown()
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [c["name"] for c in doc["comparison"]] == ["fibonacci", "heuristic"]
+    assert (tmp_path / "step_responses.png").stat().st_size > 1000
+    assert doc["reduction_vs_zn_pct"] == {}
+
+
+def test_validate_command_refuses_an_unknown_set_naming_the_known_ones(demo, tmp_path, capsys):
+    _, folder = demo
+    rc = main(["validate", "-i", "virtual", "-c", "unused", "--gains",
+               str(folder / "gains.json"), "--sets", "fibonacci,pid"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "fibonacci, ziegler_nichols, heuristic" in err
+
+
+def test_validate_command_refuses_a_model_file_given_as_gains(demo, capsys):
+    _, folder = demo
+    assert main(["validate", "-i", "virtual", "-c", "unused", "--gains",
+                 str(folder / "model.json")]) == 2
+    assert "not a gains file" in capsys.readouterr().err
