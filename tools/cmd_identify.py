@@ -79,6 +79,15 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+GROUP_MEANING = {
+    "alpha_ratio": "alpha_T / c          (a0 / b0)",
+    "drive_gain_per_v_s3": "Kpi K_T / (J' L)     (b0 / (c Kiv)) [rad/(V s^3)]",
+    "emf_gain_per_s2": "K_E K_T / (J' L)     (a1 - alpha_ratio b1) [1/s^2]",
+    "elec_pole_per_s": "(R + Kpi Kii) / L    (a2) [1/s]",
+    "drive_gain_mismatch": "b1- vs b0-based drive_gain, relative (model check)",
+}
+
+
 def summary_lines(doc: dict) -> list[str]:
     m, f = doc["model"], doc["fit"]
     num = " ".join(f"{v:.4g}" for v in m["num"])
@@ -93,7 +102,7 @@ def summary_lines(doc: dict) -> list[str]:
         "  parameter groups:",
     ]
     for k, v in doc["groups"].items():
-        lines.append(f"    {k:<24} {v:.5g}")
+        lines.append(f"    {k:<24} {v:<12.5g} {GROUP_MEANING.get(k, '')}")
     solved = doc["physical"]["solved"]
     if solved:
         lines.append("  solved from the groups and the datasheet:")

@@ -34,6 +34,10 @@ def add_tuning_arguments(p) -> None:
                    help="repeat Kp, Kd, Kaff this many times (default: 1, as the seed)")
     g.add_argument("--period-ms", type=float, default=1.0,
                    help="controller (SYNC) period [ms] (default: 1)")
+    g.add_argument("--stroke", type=float, metavar="WEIGHT",
+                   help="add the 10,000 mm stroke (20 mm lead, 600 mm/s peak, 31 s) to the cost "
+                        "with this weight (the two moves weigh 0.5 each); tuning takes about "
+                        "35 x 0.1 s more")
 
 
 def tune_config(args):
@@ -101,8 +105,13 @@ def run(args) -> int:
         if not (args.quiet or args.json):
             print(f"[optimize] {line}", file=sys.stderr, flush=True)
 
+    from tools.ident.flow import tuning_trajectories
+
+    if args.stroke is not None and not args.stroke > 0:
+        raise UserError(f"--stroke weight must be > 0 (got {args.stroke})")
+    trajs = tuning_trajectories(cfg.period_s, args.stroke)
     try:
-        doc = optimize_job(plant, out, cfg, progress=progress)
+        doc = optimize_job(plant, out, cfg, trajectories=trajs, progress=progress)
     except IdentError as exc:
         raise UserError(str(exc)) from None
     if args.json:

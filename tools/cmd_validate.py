@@ -29,7 +29,7 @@ def register(sub) -> None:
             "command by RPDO3 (0x60FF). For each gain set of gains.json (from `servotune "
             "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 %% "
             "settling time, overshoot) and the tracking error along the tuning moves (seed 000 "
-            "eq. 18). Prints the comparison table (seed 000 section 5.3), writes comparison.json "
+            "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (seed 000 section 5.3), writes comparison.json "
             "and step_responses.png (like its Fig. 12). The axis moves: give it room (each set "
             "moves it by about 1.6 rad)."))
     add_bus_arguments(p)
@@ -39,8 +39,9 @@ def register(sub) -> None:
     p.add_argument("--gains", type=Path, required=True, help="gains.json from servotune optimize")
     p.add_argument("--sets", default="fibonacci,ziegler_nichols,heuristic",
                    help="comma-separated names of the sets to run (default: %(default)s)")
-    p.add_argument("--period-ms", type=float, default=1.0,
-                   help="SYNC period [ms] (default: 1)")
+    p.add_argument("--period-ms", type=float, default=None,
+                   help="SYNC period [ms] (default: the period the gains were tuned for, 1 ms "
+                        "by default)")
     add_validation_arguments(p)
     p.add_argument("--out", type=Path, help="output folder (default: the gains file's folder)")
     p.add_argument("--json", action="store_true", help="print the comparison document as JSON")
@@ -48,7 +49,7 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_gain_sets(path: Path, names: str) -> dict:
+def load_gain_sets(path: Path, names: str) -> tuple[dict, dict]:
     from tools.ident.flow import gains_from_document
 
     try:
@@ -69,7 +70,7 @@ def load_gain_sets(path: Path, names: str) -> dict:
     missing = [n for n in wanted if n not in sets]
     if missing or not wanted:
         raise UserError(f"--sets {names!r}: {path} has the sets {', '.join(sets)}")
-    return {n: sets[n] for n in wanted}
+    return {n: sets[n] for n in wanted}, doc
 
 
 def run(args) -> int:
@@ -80,9 +81,17 @@ def run(args) -> int:
     from tools.ident.jobs import validate_job
     from tools.link import LinkError
 
-    sets = load_gain_sets(args.gains, args.sets)
-    if not 0.1 <= args.period_ms <= 100:
+    from tools.ident.flow import trajectories_from_document
+
+    sets, gains_doc = load_gain_sets(args.gains, args.sets)
+    if args.period_ms is not None and not 0.1 <= args.period_ms <= 100:
         raise UserError(f"--period-ms must be within 0.1..100 ms (got {args.period_ms})")
+    try:
+        trajs = trajectories_from_document(
+            gains_doc, args.period_ms / 1e3 if args.period_ms is not None else None)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"{args.gains}: the tuning section is incomplete ({exc})") from None
+    period_s = trajs[0].period_s
     if not (args.step > 0 and args.settle > 0):
         raise UserError("--step and --settle must be > 0")
     out = args.out or args.gains.parent
@@ -94,8 +103,8 @@ def run(args) -> int:
     bus = open_bus(args)
     try:
         doc = validate_job(bus, args.node_id, out, sets, interface_desc=describe(args),
-                           lockstep=args.lockstep, step_rad=args.step, settle_s=args.settle,
-                           period_s=args.period_ms / 1e3, progress=progress)
+                           lockstep=args.lockstep, trajectories=trajs, step_rad=args.step,
+                           settle_s=args.settle, period_s=period_s, progress=progress)
     except IdentError as exc:
         raise UserError(str(exc)) from None
     except (CyclicError, LinkError, ProtocolError) as exc:

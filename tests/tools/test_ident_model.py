@@ -161,3 +161,20 @@ def test_optimize_command_writes_gains_with_three_sets(tmp_path, identified, cap
 def test_optimize_command_refuses_a_missing_model_with_exit_2(tmp_path, capsys):
     assert main(["optimize", "--model", str(tmp_path / "none.json")]) == 2
     assert "No such file" in capsys.readouterr().err
+
+
+def test_optimize_with_the_stroke_records_it_and_validate_rebuilds_the_same_set(tmp_path,
+                                                                               identified, capsys):
+    from tools.ident.flow import trajectories_from_document
+    _, doc = identified
+    save_model(tmp_path / "model.json", doc)
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--stroke", "0.2",
+                 "--json", "-q"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    names = [(t["name"], t["weight"]) for t in out["tuning"]["trajectories"]]
+    assert names == [("adept_0deg", 0.5), ("adept_30deg", 0.5), ("stroke_10000mm", 0.2)]
+    trajs = trajectories_from_document(out)
+    assert [(t.name, t.weight) for t in trajs] == names
+    # 10,000 mm through a 20 mm lead is 500 revolutions of the motor
+    assert trajs[2].pos_rad[-1] == pytest.approx(500 * 2 * math.pi)
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--stroke", "-1"]) == 2

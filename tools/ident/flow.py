@@ -15,11 +15,12 @@ import numpy as np
 from tools.ident.heuristic import heuristic_gains
 from tools.ident.optimize import TuneConfig, TuneResult, tune
 from tools.ident.pipeline import default_trajectories
-from tools.ident.simulate import Gains, PlantModel, Trajectory
+from tools.ident.simulate import Gains, PlantModel, Trajectory, stroke
 from tools.ident.zn import ultimate_gain, zn_pd
 
 __all__ = ["SET_NAMES", "mean_load", "optimize_document", "gains_from_document",
-           "comparison_rows", "reduction_vs_zn", "reduction_text"]
+           "comparison_rows", "reduction_vs_zn", "reduction_text", "tuning_trajectories",
+           "trajectories_from_document"]
 
 SET_NAMES = ("fibonacci", "ziegler_nichols", "heuristic")
 
@@ -28,6 +29,29 @@ def mean_load(trajectories: list[Trajectory]) -> float:
     """Mean load inertia over the trajectories' profiles [kg m^2] (0 when none has one)."""
     loads = [t.load_inertia_kgm2 for t in trajectories if t.load_inertia_kgm2 is not None]
     return float(np.mean(np.concatenate(loads))) if loads else 0.0
+
+
+STROKE_PREFIX = "stroke_"
+
+
+def tuning_trajectories(period_s: float = 0.001,
+                        stroke_weight: float | None = None) -> list[Trajectory]:
+    """The two 3-4-5 moves of ``pipeline.default_trajectories`` (weights 0.5, 0.5), plus the
+    10,000 mm stroke of seed 001's axis (20 mm lead, 600 mm/s peak, no load) with
+    ``stroke_weight`` when given."""
+    trajs = default_trajectories(period_s)
+    if stroke_weight is not None:
+        if not (math.isfinite(stroke_weight) and stroke_weight > 0):
+            raise ValueError(f"stroke weight must be > 0, got {stroke_weight}")
+        trajs.append(stroke(period_s=period_s, weight=stroke_weight))
+    return trajs
+
+
+def trajectories_from_document(doc: dict, period_s: float | None = None) -> list[Trajectory]:
+    """The trajectory set a gains document was tuned on, rebuilt (at ``period_s`` if given)."""
+    t = doc["tuning"]
+    weights = [e["weight"] for e in t["trajectories"] if e["name"].startswith(STROKE_PREFIX)]
+    return tuning_trajectories(period_s or float(t["period_s"]), weights[0] if weights else None)
 
 
 def _g(g: Gains) -> dict:
