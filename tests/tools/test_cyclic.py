@@ -98,6 +98,10 @@ def test_setup_maps_tpdo4_to_0x6063_type_1_and_teardown_restores_it_seen_by_cano
         assert before[(0x1803, 1)] & (1 << 31)          # TPDO4 is free and not valid
         rt = rig.runtime()
         rt.setup()
+        # The peer's SDO client hears the runtime's SDO answers too (same COB-IDs); canopen
+        # drops what is queued when it sends its next request, but its notifier thread may
+        # still be delivering the runtime's last answer: let it arrive before the peer asks.
+        threading.Event().wait(0.2)
         try:
             assert u8(0x1A03, 0) == 1
             assert u32(0x1A03, 1) == 0x60630020          # 0x6063 sub 0, 32 bits
@@ -111,6 +115,7 @@ def test_setup_maps_tpdo4_to_0x6063_type_1_and_teardown_restores_it_seen_by_cano
         finally:
             rt.teardown()
             rt.close()
+        threading.Event().wait(0.2)          # as above, after the runtime's teardown
         after = {k: u32(*k) if k[0] not in (0x6060,) else u8(*k) for k in keys}
         assert after == before
         sw = int.from_bytes(peer.sdo.upload(0x6041, 0), "little")
