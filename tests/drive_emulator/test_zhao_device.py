@@ -200,3 +200,16 @@ def test_zhao_axis_refuses_test_run_and_keeps_drive_parameters():
     axis.run_steps(1)
     assert axis.param_set == 1
     assert axis.servo_dt_s == 1 / 8000
+
+
+def test_overspeed_fault_during_a_run_aborts_the_generator(peer):
+    p = peer(noise_radps=0.0)
+    p.enable(9)
+    p.write(GEN, 1, "I", 10_000_000)                 # 10 m/s: far above 6000 rpm = 2 m/s
+    p.write(GEN, 2, "I", 2000)
+    p.write(GEN, 3, "H", 0)
+    p.write(GEN, 4, "B", 1)
+    p.syncs(100)
+    assert p.read(0x603F, 0, "H") == 0x8400
+    assert p.read(GEN, 5, "B") == 4
+    assert p.read(0x6041, 0, "H") & 0x4F in (0x08, 0x0F)   # FAULT or FAULT REACTION ACTIVE
