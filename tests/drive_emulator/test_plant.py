@@ -173,3 +173,19 @@ def test_bad_model_or_zhao_values_refused_naming_the_key(data, message):
         Plant.from_dict(data)
     assert str(info.value).startswith(message)
     assert "\n" not in str(info.value)
+
+
+@settings(max_examples=150, deadline=None)
+@given(section=st.sampled_from(["model", "zhao"]),
+       key=st.sampled_from(["kind", "lead_mm", "noise_radps", "speed_integral_kiv",
+                            "rotor_inertia_kgm2", "load_inertia_kgm2", "junk"]),
+       value=st.one_of(_values, st.sampled_from(["zhao", "cascade"])))
+def test_any_model_or_zhao_input_builds_or_raises_plant_error_naming_it(section, key, value):
+    try:
+        plant = Plant.from_dict({section: {key: value}})
+    except PlantError as exc:
+        assert "\n" not in str(exc)
+        assert str(exc).startswith(f"{section}.{key}: ")
+    else:
+        assert isinstance(plant, Plant)
+        assert plant.model.kind in ("cascade", "zhao")

@@ -213,3 +213,36 @@ def test_overspeed_fault_during_a_run_aborts_the_generator(peer):
     assert p.read(0x603F, 0, "H") == 0x8400
     assert p.read(GEN, 5, "B") == 4
     assert p.read(0x6041, 0, "H") & 0x4F in (0x08, 0x0F)   # FAULT or FAULT REACTION ACTIVE
+
+
+def test_csv_by_rpdo3_and_counts_by_tpdo4_at_each_sync_one_cycle_apart(peer):
+    """The cyclic runtime's contract: RPDO3 (0x60FF) applied at the next SYNC, TPDO4 (0x6063)
+    sampled at each SYNC before the drive advances 0x1006 = 1 ms."""
+    import struct
+    import time
+    from tests.drive_emulator.test_scope import NODE
+    p = peer(noise_radps=0.0)
+    p.write(0x1803, 1, "I", 0x80000480 + NODE)      # TPDO4 invalid while it is mapped
+    p.write(0x1A03, 0, "B", 0)
+    p.write(0x1A03, 1, "I", 0x60630020)
+    p.write(0x1A03, 0, "B", 1)
+    p.write(0x1803, 2, "B", 1)                      # synchronous, every SYNC
+    p.write(0x1803, 1, "I", 0x480 + NODE)
+    p.enable(9)
+    got: list[int] = []
+    p.network.subscribe(0x480 + NODE, lambda cob, data, ts: got.append(
+        struct.unpack("<i", bytes(data))[0]))
+    p.network.send_message(0x000, bytes([0x01, NODE]))        # NMT start: PDOs on
+    p.read(0x6041, 0, "H")
+    target_um_s = 30000
+    p.network.send_message(0x400 + NODE, struct.pack("<i", target_um_s))   # RPDO3
+    p.syncs(12)
+    end = time.monotonic() + 3.0
+    while len(got) < 12 and time.monotonic() < end:
+        time.sleep(0.005)
+    assert len(got) == 12
+    cmd_radps = target_um_s / UM_S_PER_RADPS
+    _, th = step_and_ramp_response(np.arange(12) * 1e-3)    # SYNC k shows t = (k - 1) ms
+    expected = np.floor(th * cmd_radps * 2 ** 20 / (2 * math.pi) + 1e-9)
+    assert np.max(np.abs(np.array(got) - expected)) <= 1
+    assert got[0] == 0 and got[1] > 0
