@@ -48,7 +48,91 @@ class AxisMode(IntEnum):
     TEST_RUN = 4     # built-in motion program (manufacturer mode -1)
 
 
-class ServoAxis:
+class AxisBase:
+    """What every simulated axis shares (ServoAxis, drive_emulator.zhao_axis.ZhaoAxis): time,
+    mode and enable flags, the parameter set taken at the next step boundary, host targets,
+    fault supervision settings, the log period and the stepping entry points. A subclass sets
+    the attributes these use in its __init__ and provides ``_advance(n)``."""
+
+    def _log_steps(self) -> int:
+        return max(1, int(round(self.log_period_ms / 1000.0 / self.servo_dt_s)))
+
+    @property
+    def t_s(self) -> float:
+        return self._steps * self.servo_dt_s
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    @property
+    def mode(self) -> AxisMode:
+        return self._mode
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    def set_params(self, params: DriveParams) -> None:
+        """Take a whole parameter set; it applies atomically at the next step boundary."""
+        if not isinstance(params, DriveParams):
+            raise TypeError("set_params needs a DriveParams")
+        validate_params(params)
+        self._pending_params = params
+        self._dirty = True
+
+    def set_position_target(self, pos_mm: float) -> None:
+        self._target_pos = float(pos_mm)
+        self._dirty = True
+
+    def set_velocity_target(self, vel_mm_s: float) -> None:
+        self._target_vel = float(vel_mm_s)
+        self._dirty = True
+
+    def set_following_error_window(self, window_mm: float, timeout_ms: float) -> None:
+        """Fault when |following error| > window_mm for longer than timeout_ms (inf = off).
+
+        Checked in the position modes (POSITION, TEST_RUN) only.
+        """
+        self._fe_window_mm = float(window_mm)
+        self._fe_timeout_steps = max(0, int(round(timeout_ms / 1000.0 / self.servo_dt_s)))
+        self._fe_steps = 0
+
+    def set_overspeed_limit(self, vel_mm_s: float) -> None:
+        self._overspeed_mm_s = float(vel_mm_s)
+
+    def clear_faults(self) -> None:
+        self.following_error_fault = False
+        self.overspeed = False
+        self._fe_steps = 0
+
+    def set_log_period(self, period_ms: int) -> None:
+        period_ms = int(period_ms)
+        if not 1 <= period_ms <= 1000:
+            raise ValueError(f"log period must be 1..1000 ms (got {period_ms})")
+        self.log_period_ms = period_ms
+        self._log_countdown = min(self._log_countdown, self._log_steps())
+
+    @property
+    def cmd_pos_mm(self) -> float:
+        return self._pf
+
+    def step(self) -> None:
+        """One servo cycle."""
+        self._advance(1)
+
+    def run(self, seconds: float) -> None:
+        """Simulate ``seconds`` (rounded to whole servo cycles)."""
+        n = int(round(seconds / self.servo_dt_s))
+        if n > 0:
+            self._advance(n)
+
+    def run_steps(self, n: int) -> None:
+        if n > 0:
+            self._advance(int(n))
+
+
+class ServoAxis(AxisBase):
     """The drive's cascade control on the plant; usable alone: ``ServoAxis(plant).run(10.0)``."""
 
     def __init__(self, plant: Plant, params: DriveParams = DriveParams(),
@@ -185,9 +269,6 @@ class ServoAxis:
         self._trq_noise_pct = p.sensor.torque_noise_pct
         self._delay1 = p.drive.computation_delay_cycles == 1
 
-    def _log_steps(self) -> int:
-        return max(1, int(round(self.log_period_ms / 1000.0 / self.servo_dt_s)))
-
     def _apply_params(self, p: DriveParams) -> None:
         self.params = p
         dt = self.servo_dt_s
@@ -213,30 +294,6 @@ class ServoAxis:
         self._cmdtrq_per_acc = jset * r / self._rated * 100.0   # % per mm/s^2
 
     # ------------------------------------------------------------------ public setters
-    @property
-    def t_s(self) -> float:
-        return self._steps * self.servo_dt_s
-
-    @property
-    def steps(self) -> int:
-        return self._steps
-
-    @property
-    def mode(self) -> AxisMode:
-        return self._mode
-
-    @property
-    def enabled(self) -> bool:
-        return self._enabled
-
-    def set_params(self, params: DriveParams) -> None:
-        """Take a whole parameter set; it applies atomically at the next step boundary."""
-        if not isinstance(params, DriveParams):
-            raise TypeError("set_params needs a DriveParams")
-        validate_params(params)
-        self._pending_params = params
-        self._dirty = True
-
     def set_enabled(self, on: bool) -> None:
         """Power stage on/off; off = no torque, loops reset, command follows the actual position."""
         on = bool(on)
@@ -259,14 +316,6 @@ class ServoAxis:
             self._v_ref = self._vf
         elif mode == AxisMode.TEST_RUN:
             self._program = None
-        self._dirty = True
-
-    def set_position_target(self, pos_mm: float) -> None:
-        self._target_pos = float(pos_mm)
-        self._dirty = True
-
-    def set_velocity_target(self, vel_mm_s: float) -> None:
-        self._target_vel = float(vel_mm_s)
         self._dirty = True
 
     def set_torque_target(self, pct: float) -> None:
@@ -293,30 +342,6 @@ class ServoAxis:
     @property
     def program_running(self) -> bool:
         return self._program is not None and not isinstance(self._program, StopProfile)
-
-    def set_following_error_window(self, window_mm: float, timeout_ms: float) -> None:
-        """Fault when |following error| > window_mm for longer than timeout_ms (inf = off).
-
-        Checked in the position modes (POSITION, TEST_RUN) only.
-        """
-        self._fe_window_mm = float(window_mm)
-        self._fe_timeout_steps = max(0, int(round(timeout_ms / 1000.0 / self.servo_dt_s)))
-        self._fe_steps = 0
-
-    def set_overspeed_limit(self, vel_mm_s: float) -> None:
-        self._overspeed_mm_s = float(vel_mm_s)
-
-    def clear_faults(self) -> None:
-        self.following_error_fault = False
-        self.overspeed = False
-        self._fe_steps = 0
-
-    def set_log_period(self, period_ms: int) -> None:
-        period_ms = int(period_ms)
-        if not 1 <= period_ms <= 1000:
-            raise ValueError(f"log period must be 1..1000 ms (got {period_ms})")
-        self.log_period_ms = period_ms
-        self._log_countdown = min(self._log_countdown, self._log_steps())
 
     def reset_state(self, motor_pos_mm: float = 0.0, motor_vel_mm_s: float = 0.0,
                     twist_mm: float = 0.0, load_vel_mm_s: float | None = None) -> None:
@@ -348,10 +373,6 @@ class ServoAxis:
         self._limited = False
 
     # ------------------------------------------------------------------ readouts
-    @property
-    def cmd_pos_mm(self) -> float:
-        return self._pf
-
     @property
     def act_pos_mm(self) -> float:
         return self._counts * self._mm_per_count
@@ -427,20 +448,6 @@ class ServoAxis:
                 + 0.5 * p.spring_nm_per_rad * self._de ** 2)
 
     # ------------------------------------------------------------------ stepping
-    def step(self) -> None:
-        """One servo cycle."""
-        self._advance(1)
-
-    def run(self, seconds: float) -> None:
-        """Simulate ``seconds`` (rounded to whole servo cycles)."""
-        n = int(round(seconds / self.servo_dt_s))
-        if n > 0:
-            self._advance(n)
-
-    def run_steps(self, n: int) -> None:
-        if n > 0:
-            self._advance(int(n))
-
     def _advance(self, n: int) -> None:
         while n > 0:
             if self._pending_params is not None:

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from drive_emulator.axis import AT_STANDSTILL_ACT_VEL_MM_S, AxisMode
+from drive_emulator.axis import AT_STANDSTILL_ACT_VEL_MM_S, AxisBase, AxisMode
 from drive_emulator.log import LogBuffer
 from drive_emulator.params import DriveParams, validate_params
 from drive_emulator.plant import Plant, PlantError
@@ -50,7 +50,7 @@ ZHAO_SERVO_RATE_HZ = 8000.0
 _NOISE_BLOCK = 8192
 
 
-class ZhaoAxis:
+class ZhaoAxis(AxisBase):
     """The zhao drive as an axis: ``ZhaoAxis(plant).run_steps(8000)`` simulates one second."""
 
     def __init__(self, plant: Plant, params: DriveParams = DriveParams(),
@@ -129,30 +129,6 @@ class ZhaoAxis:
         self._n_in_period = 0
 
     # ------------------------------------------------------------------ ServoAxis interface
-    @property
-    def t_s(self) -> float:
-        return self._steps * self.servo_dt_s
-
-    @property
-    def steps(self) -> int:
-        return self._steps
-
-    @property
-    def mode(self) -> AxisMode:
-        return self._mode
-
-    @property
-    def enabled(self) -> bool:
-        return self._enabled
-
-    def set_params(self, params: DriveParams) -> None:
-        """Kept and counted at the next step boundary; the model's gains do not change."""
-        if not isinstance(params, DriveParams):
-            raise TypeError("set_params needs a DriveParams")
-        validate_params(params)
-        self._pending_params = params
-        self._dirty = True
-
     def set_enabled(self, on: bool) -> None:
         on = bool(on)
         if not on or not self._enabled:
@@ -176,14 +152,6 @@ class ZhaoAxis:
             self._v_ref = self._u_prev * self._mm_per_rad
         self._dirty = True
 
-    def set_position_target(self, pos_mm: float) -> None:
-        self._target_pos = float(pos_mm)
-        self._dirty = True
-
-    def set_velocity_target(self, vel_mm_s: float) -> None:
-        self._target_vel = float(vel_mm_s)
-        self._dirty = True
-
     def set_torque_target(self, pct: float) -> None:
         self._target_trq_pct = float(pct)
 
@@ -196,30 +164,6 @@ class ZhaoAxis:
     @property
     def program_running(self) -> bool:
         return False
-
-    def set_following_error_window(self, window_mm: float, timeout_ms: float) -> None:
-        """Fault when |following error| > window_mm for longer than timeout_ms (POSITION)."""
-        self._fe_window_mm = float(window_mm)
-        self._fe_timeout_steps = max(0, int(round(timeout_ms / 1000.0 / self.servo_dt_s)))
-        self._fe_steps = 0
-
-    def set_overspeed_limit(self, vel_mm_s: float) -> None:
-        self._overspeed_mm_s = float(vel_mm_s)
-
-    def clear_faults(self) -> None:
-        self.following_error_fault = False
-        self.overspeed = False
-        self._fe_steps = 0
-
-    def set_log_period(self, period_ms: int) -> None:
-        period_ms = int(period_ms)
-        if not 1 <= period_ms <= 1000:
-            raise ValueError(f"log period must be 1..1000 ms (got {period_ms})")
-        self.log_period_ms = period_ms
-        self._log_countdown = min(self._log_countdown, self._log_steps())
-
-    def _log_steps(self) -> int:
-        return max(1, int(round(self.log_period_ms / 1000.0 / self.servo_dt_s)))
 
     def _reset_loops(self) -> None:
         x = self._x
@@ -255,10 +199,6 @@ class ZhaoAxis:
         return self._s * self._mm_per_rad
 
     # ------------------------------------------------------------------ readouts
-    @property
-    def cmd_pos_mm(self) -> float:
-        return self._pf
-
     @property
     def act_pos_mm(self) -> float:
         return math.floor(self._x[3] * self._cnt_per_rad) * self._mm_per_count
@@ -313,18 +253,6 @@ class ZhaoAxis:
         return False
 
     # ------------------------------------------------------------------ stepping
-    def step(self) -> None:
-        self._advance(1)
-
-    def run(self, seconds: float) -> None:
-        n = int(round(seconds / self.servo_dt_s))
-        if n > 0:
-            self._advance(n)
-
-    def run_steps(self, n: int) -> None:
-        if n > 0:
-            self._advance(int(n))
-
     def _advance(self, n: int) -> None:
         while n > 0:
             if self._pending_params is not None:
