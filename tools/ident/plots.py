@@ -42,6 +42,9 @@ def bode(path, freq_hz: np.ndarray, measured: np.ndarray, fit: TfFit) -> None:
     _save(fig, Path(path))
 
 
+_UNITS = {"kp": " [1/s]", "kd": " [-]", "kaff": " [s]"}
+
+
 def tuning_rounds(path, result) -> None:
     rounds = result.rounds
     fig, axes = plt.subplots(len(rounds), 1, figsize=(7, 2.2 * len(rounds)), squeeze=False)
@@ -52,11 +55,13 @@ def tuning_rounds(path, result) -> None:
         ax.plot(idx, xs, "o-", label=r.parameter)
         ax.fill_between(idx, [x.lo for x in r.search.rounds], [x.hi for x in r.search.rounds],
                         alpha=0.2)
-        ax.set_ylabel(f"{r.parameter} (pass {r.pass_index})")
+        unit = _UNITS.get(r.parameter, "")
+        ax.set_ylabel(f"{r.parameter}{unit} (pass {r.pass_index})")
         ax2 = ax.twinx()
         ax2.semilogy(idx, vals, "x:", color="tab:red")
         ax2.set_ylabel("cost [rad^2]")
-    axes[-1, 0].set_xlabel("round")
+    axes[-1, 0].set_xlabel("round (Fibonacci evaluation; band: bracket)")
+    fig.suptitle("Fibonacci search, one gain at a time (x: cost)")
     fig.tight_layout()
     _save(fig, Path(path))
 
@@ -69,6 +74,7 @@ def step_responses(path, responses: dict, amplitude_rad: float) -> None:
     ax.axhline(0.98, ls=":", color="grey")
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("position / step")
+    ax.set_title(f"step response of each set ({amplitude_rad:g} rad; dotted: 2 % band)")
     ax.legend()
     ax.grid(True)
     _save(fig, Path(path))
