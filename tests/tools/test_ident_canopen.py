@@ -157,3 +157,22 @@ def test_identify_command_with_f_max_above_nyquist_exits_2_and_names_the_limit(c
     assert rc == 2
     assert "Nyquist limit 1000 Hz" in err and "Traceback" not in err
     assert emulator.state.name != "OPERATION_ENABLED"      # switched off again
+
+
+def test_identify_interrupted_mid_sweep_leaves_the_generator_stopped_and_the_drive_off(
+        rig, tmp_path):
+    calls = []
+
+    def interrupt_at_second_point(line: str) -> None:
+        calls.append(line)
+        if line.startswith("sweep 2/"):
+            raise KeyboardInterrupt            # what Ctrl-C raises in the main thread
+
+    ds, st = default_datasheet()
+    with pytest.raises(KeyboardInterrupt):
+        identify_job(rig.link, tmp_path, SweepConfig(count=4, f_min_hz=5.0), ds, st,
+                     progress=interrupt_at_second_point)
+    assert rig.link.read_object(0x2F20, 5, DataType.UNSIGNED8) in (0, 3, 4)   # not running
+    assert rig.link.read_object(0x60FF, 0, DataType.INTEGER32) == 0
+    assert rig.link.statusword() & 0x6F != 0x27                              # not enabled
+    assert not (tmp_path / "model.json").exists()                            # no half result
