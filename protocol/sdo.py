@@ -19,6 +19,7 @@ Server decisions where CiA 301 leaves room (documented in docs/protocol.md):
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -494,7 +495,7 @@ class SdoClient:
                     response = self._responses.get(timeout=remaining)
                 except queue.Empty:
                     break
-                if self._stale(response, index, sub):
+                if self._stale(response, index, sub, initiate=retry):
                     self.stale_frames += 1
                     continue
                 return self._check_abort(response, index, sub)
@@ -509,16 +510,22 @@ class SdoClient:
             f"{self.timeout} s ({attempts} attempt{'s' if attempts > 1 else ''})")
 
     @staticmethod
-    def _stale(response: bytes, index: int, sub: int) -> bool:
+    def _stale(response: bytes, index: int, sub: int, initiate: bool = False) -> bool:
         """A response that names another object (initiate responses and aborts carry the
-        multiplexer) belongs to an earlier transfer, e.g. a late answer after a timeout."""
+        multiplexer) belongs to an earlier transfer, e.g. a late answer after a timeout.
+        The answer to an initiate request always names its object, so there an unaddressed
+        frame (a segment of a block the server was still sending when the client aborted it)
+        is stale too."""
         if len(response) != 8:
             return False
         scs = response[0] >> 5
         addressed = scs in (f.ServerCommand.ABORT, f.ServerCommand.INITIATE_UPLOAD,
                             f.ServerCommand.INITIATE_DOWNLOAD) or (
-            scs == f.ServerCommand.BLOCK_UPLOAD and not response[0] & 0x01)
-        return addressed and (int.from_bytes(response[1:3], "little"), response[3]) != (index, sub)
+            scs == f.ServerCommand.BLOCK_UPLOAD and not response[0] & 0x01) or (
+            scs == f.ServerCommand.BLOCK_DOWNLOAD and not response[0] & 0x03)
+        if not addressed:
+            return initiate
+        return (int.from_bytes(response[1:3], "little"), response[3]) != (index, sub)
 
     def _check_abort(self, response: bytes, index: int, sub: int) -> bytes:
         if len(response) != 8:
@@ -541,10 +548,27 @@ class SdoClient:
         if addressed and (int.from_bytes(response[1:3], "little") != index or response[3] != sub):
             self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
 
+    @contextlib.contextmanager
+    def _transfer(self, index: int, sub: int):
+        """One transfer at a time; a transfer left by anything but an SDO error (Ctrl-C's
+        KeyboardInterrupt, a bus error) sends the abort frame, so that the server does not stay
+        in the middle of it and refuse the next request (CiA 301: either side may abort)."""
+        with self._lock:
+            try:
+                yield
+            except (SdoAbortError, SdoTimeoutError):
+                raise                      # the abort was received, or already sent
+            except BaseException:
+                try:
+                    self._send_abort(index, sub, SdoAbortCode.GENERAL)
+                except Exception:          # the bus itself may be what failed
+                    pass
+                raise
+
     # --- services --------------------------------------------------------------
     def upload(self, index: int, sub: int) -> bytes:
         """Read the raw bytes of an object (expedited or segmented, as the server chooses)."""
-        with self._lock:
+        with self._transfer(index, sub):
             response = self._request(build_initiate_upload_request(index, sub), index, sub, retry=True)
             return self._upload_after_initiate(response, index, sub)
 
@@ -582,7 +606,7 @@ class SdoClient:
         """
         if not 1 <= blksize <= 127:
             raise ValueError(f"block size must be 1..127 segments, got {blksize}")
-        with self._lock:
+        with self._transfer(index, sub):
             request = build_block_upload_initiate(index, sub, blksize, crc=crc)
             response = self._request(request, index, sub, retry=True)
             if response[0] >> 5 == f.ServerCommand.INITIATE_UPLOAD:
@@ -629,7 +653,7 @@ class SdoClient:
         Segments the server did not acknowledge are sent again in the next block.
         """
         data = bytes(data)
-        with self._lock:
+        with self._transfer(index, sub):
             request = f.build(f.SDO_BLOCK_DOWNLOAD_INITIATE, dict(
                 command=dict(cc=crc, s=True), index=index, subindex=sub, size=len(data)))
             response = self._request(request, index, sub, retry=True)
@@ -681,7 +705,7 @@ class SdoClient:
     def download(self, index: int, sub: int, data: bytes) -> None:
         """Write raw bytes: expedited for 1..4 bytes, segmented (size indicated) otherwise."""
         data = bytes(data)
-        with self._lock:
+        with self._transfer(index, sub):
             if 1 <= len(data) <= 4:
                 frame = build_initiate(f.ClientCommand.INITIATE_DOWNLOAD, index, sub, data, None)
                 response = self._request(frame, index, sub, retry=True)

@@ -271,3 +271,28 @@ def test_client_block_download_empty_value(od):
     assert od.get((0x2000, 0)) == b""
     assert port.sent[1][1] == h("81 00 00 00 00 00 00 00")
     assert port.sent[2][1] == h("dd 00 00 00 00 00 00 00")   # n = 7, CRC of nothing = 0
+
+
+@pytest.mark.parametrize("service", ["upload_block", "upload"])
+def test_transfer_left_by_ctrl_c_sends_the_abort_and_the_server_takes_the_next_request(
+        od, service):
+    data = bytes(range(200))                         # several segments / blocks of 7 bytes
+    od.set((0x2000, 0), data)
+    srv = SdoServer(od, 5)
+    calls = []
+
+    def ctrl_c_in_the_middle(n, frames):
+        calls.append(n)
+        if n == 2:                                   # the third request of the transfer
+            raise KeyboardInterrupt
+        return frames
+
+    port = LoopPort(srv, multi=service == "upload_block", tamper=ctrl_c_in_the_middle)
+    client = SdoClient(port, 5, timeout=0.05, retries=0)
+    with pytest.raises(KeyboardInterrupt):
+        getattr(client, service)(0x2000, 0)
+    # CiA 301 abort (0x80), index 0x2000 LE, sub 0, code 0x08000000 (general error) LE
+    assert port.sent[-1] == (0x605, h("80 00 20 00 00 00 00 08"))
+    assert not srv.busy
+    port.tamper = None
+    assert client.upload(0x2000, 0) == data          # the server is ready for the next one
