@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
+        if getattr(args, "defer_interrupt", False):
+            from tools import interrupt
+            with interrupt.deferred():
+                return int(args.func(args) or 0)
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"servotune {args.command}: error: {exc}", file=sys.stderr)

@@ -44,7 +44,7 @@ def register(sub) -> None:
                         "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
     p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
     add_session_arguments(p)
-    p.set_defaults(func=run, max_windows=10)
+    p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
 
 
 def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:

@@ -76,7 +76,7 @@ def register(sub) -> None:
                    help="the drive runs in lockstep with SYNC (an emulator started with "
                         "--timing sync): the session sends the SYNC frames that advance its time")
     add_session_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, defer_interrupt=True)
 
 
 def load_profile(path: Path | None) -> DriveProfile:

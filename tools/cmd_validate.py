@@ -46,7 +46,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, help="output folder (default: the gains file's folder)")
     p.add_argument("--json", action="store_true", help="print the comparison document as JSON")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, defer_interrupt=True)
 
 
 def load_gain_sets(path: Path, names: str) -> tuple[dict, dict]:

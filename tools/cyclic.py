@@ -61,6 +61,7 @@ from protocol.nmt import NmtCommand, NmtState, build_nmt
 from protocol.od import DataType
 from protocol.pdo import PDO_NOT_VALID, mapping_value
 from protocol.sdo import SdoClient
+from tools import interrupt
 from tools.ident.simulate import Gains, SimResult, Trajectory
 from tools.link import FAULT_STATES, DriveLost, state_name
 
@@ -442,6 +443,9 @@ class CyclicCsvRuntime:
         try:
             self._drain()
             for k in range(n):
+                if interrupt.requested():          # Ctrl-C: stop here, at a cycle boundary
+                    self._command_zero()
+                    interrupt.check()
                 if self.lockstep:
                     self._drain()
                     self._send(sync_id, sync_data)
@@ -518,6 +522,7 @@ class CyclicCsvRuntime:
         self._require_ready()
         n = max(0, int(round(seconds / self.period_s)))
         for _ in range(n):
+            interrupt.check()
             if self.lockstep:
                 self._drain()
                 self._send(sync_cobid(), b"")

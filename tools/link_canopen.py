@@ -19,6 +19,7 @@ from protocol.cobid import heartbeat_cobid, nmt_cobid, sync_cobid
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
 from protocol.od import DataType
 from protocol.sdo import SdoClient
+from tools import interrupt
 from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profile import DriveProfile, ParamMap
 
@@ -282,11 +283,12 @@ class CanopenLink(DriveLink):
 
     # -- time -------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
+        interrupt.check()
         if self._lockstep:
             n = max(1, int(round(seconds / self._cycle_s)))
             cobid = sync_cobid()
             for _ in range(n):
                 self._send(cobid, b"")
         else:
-            time.sleep(seconds)
+            interrupt.sleep(seconds)
         self.check_alive()

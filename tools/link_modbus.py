@@ -32,6 +32,7 @@ from drive_emulator.log import decode_records
 from drive_emulator.modbus_map import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG_WINDOW_RECORDS,
                                        RegisterDef, RegisterMap, Table, bytes_from_registers,
                                        registers_from_value, value_from_registers)
+from tools import interrupt
 from tools.link import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profile import DriveProfile, ParamMap
 
@@ -290,5 +291,5 @@ class ModbusLink(DriveLink):
     # -- time --------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
         """Sleep (the drive runs on its own clock), then check the drive still answers."""
-        time.sleep(seconds)
+        interrupt.sleep(seconds)
         self.check_alive()
