@@ -6,6 +6,7 @@ way round; bad frames on the Modbus socket do not stop the drive's control loop.
 
 from __future__ import annotations
 
+import contextlib
 import random
 import socket
 import struct
@@ -29,12 +30,12 @@ from .test_modbus_robustness import _bad_frames
 NODE = 1
 
 
-@pytest.fixture
-def emulator():
+@contextlib.contextmanager
+def _emulator(timing: str):
     channel = f"modbus-emu-{uuid.uuid4().hex}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel)
-    drive = DriveEmulator(drive_bus, NODE, timing="realtime", seed=1).start()
+    drive = DriveEmulator(drive_bus, NODE, timing=timing, seed=1).start()
     handle = start_drive_modbus_server(drive, "127.0.0.1", 0)
     port = CanPort(master_bus)
     drive.sdo = SdoClient(port, NODE, timeout=1.0)
@@ -49,6 +50,20 @@ def emulator():
         drive.stop()
         master_bus.shutdown()
         drive_bus.shutdown()
+
+
+@pytest.fixture
+def emulator():
+    with _emulator("realtime") as drive:
+        yield drive
+
+
+@pytest.fixture
+def still_emulator():
+    """Sync timing and no SYNC: drive time stands still, so measured values (the torque carries
+    sensor noise even with the power stage off) do not change between two reads."""
+    with _emulator("sync") as drive:
+        yield drive
 
 
 def test_register_map_fits_the_emulated_drives_dictionary():
@@ -119,8 +134,8 @@ def test_drive_server_answers_as_the_node_id_on_loopback(emulator):
     assert response.registers == [0, NODE]  # serial number = node id
 
 
-def test_every_readable_register_equals_the_sdo_upload_of_its_object(emulator):
-    # the drive is idle (power stage off), so live values do not change between the two reads
+def test_every_readable_register_equals_the_sdo_upload_of_its_object(still_emulator):
+    emulator = still_emulator
     for row in REGISTER_MAP:
         if row.access == "wo" or row.is_log_window:
             continue
