@@ -135,7 +135,7 @@ def _refusal(link, exc: SdoAbortError, what: str) -> SweepRefused:
 
 
 def _run_point(link, f_hz: float, n: int, settle_s: float, amp_um_s: int, rate_hz: int,
-               info: TraceInfo, timeout_s: float) -> tuple[np.ndarray, np.ndarray]:
+               timeout_s: float) -> tuple[np.ndarray, np.ndarray]:
     try:
         link.write_object(TRACE_INDEX, 2, n, U32)
         link.write_object(GEN_INDEX, 1, amp_um_s, U32)
@@ -208,7 +208,7 @@ def sweep_over_canopen(link, cfg: SweepConfig = SweepConfig(),
     samples = 0
     sim_s = 0.0
     for i, (f, n, settle) in enumerate(plan):
-        u, y = _run_point(link, f, n, settle, amp_um_s, info.rate_hz, info, point_timeout_s)
+        u, y = _run_point(link, f, n, settle, amp_um_s, info.rate_hz, point_timeout_s)
         t = (np.arange(n) + 1) / info.rate_hz
         h[i] = frequency_point(t, u, y, f)
         samples += n
