@@ -1,6 +1,6 @@
 """The `servotune` command line: one entry point, one module per subcommand.
 
-Each subcommand lives in ``tools/cmd_<name>.py`` and exposes
+Each subcommand lives in ``tools/commands/<name>.py`` and exposes
 ``register(subparsers) -> None``, which adds its parser and sets
 ``func=<callable(args) -> int>`` as the parser default. A user's mistake is
 reported as one line on stderr with exit status 2 (argparse's convention);
@@ -13,8 +13,10 @@ import argparse
 import importlib
 import sys
 
-# Subcommand modules, in the order `--help` lists them. A module that is not
-# present yet (a later issue) is simply skipped.
+from tools.errors import JobError, UserError
+
+# Subcommand modules, in the order `--help` lists them. Every one must import: a module that
+# fails to import is an error of the installation, never a silently missing subcommand.
 SUBCOMMANDS = (
     "demo",
     "tune",
@@ -29,14 +31,6 @@ SUBCOMMANDS = (
 )
 
 
-class UserError(Exception):
-    """A mistake the user can fix (bad file, bad value): one line, exit 2."""
-
-
-class JobError(Exception):
-    """The job failed (drive lost, rollback, ...): one line, exit 1."""
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="servotune",
@@ -49,13 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"tools.cmd_{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"tools.cmd_{name}":
-                continue
-            raise
-        module.register(sub)
+        importlib.import_module(f"tools.commands.{name}").register(sub)
     return parser
 
 

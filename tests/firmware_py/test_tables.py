@@ -147,7 +147,8 @@ def test_default_table_is_package_data():
     pyproject = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
     patterns = pyproject["tool"]["setuptools"]["package-data"]["tables"]
     assert any(fnmatch.fnmatch("stiffness_400w.csv", p) for p in patterns)
-    assert "tables" in pyproject["tool"]["setuptools"]["packages"]
+    include = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert any(fnmatch.fnmatch("tables", p) for p in include)
 
 
 def test_setuptools_build_copies_the_table_into_the_package(tmp_path):
@@ -163,7 +164,10 @@ def test_setuptools_build_copies_the_table_into_the_package(tmp_path):
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(root / name, src / name)
-    for package in pyproject["tool"]["setuptools"]["packages"]:
+    for pattern in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]:
+        package = pattern.rstrip("*")
+        if not (root / package).is_dir():
+            continue
         shutil.copytree(root / package, src / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     out = tmp_path / "lib"

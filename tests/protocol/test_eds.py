@@ -12,7 +12,7 @@ from protocol import eds as eds_mod
 from protocol.eds import export_eds, write_eds
 from protocol.sample import sample_dictionary
 from tools.cli import main
-from tools.cmd_eds import dictionary
+from tools.commands.eds import dictionary
 
 from .helpers import sample_od
 

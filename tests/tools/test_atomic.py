@@ -2,7 +2,7 @@
 
 import pytest
 
-from tools.atomic import atomic_output, atomic_write_text
+from tools.logs.atomic import atomic_output, atomic_write_text
 
 
 def test_interrupted_write_leaves_previous_content_and_no_temp_file(tmp_path):

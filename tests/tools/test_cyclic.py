@@ -1,4 +1,4 @@
-"""The cyclic CSV runtime (tools.cyclic) against the emulated drive on python-can's virtual bus.
+"""The cyclic CSV runtime (tools.master.cyclic) against the emulated drive on python-can's virtual bus.
 
 The drive runs in sync timing (each SYNC advances it by 0x1006), so every run is deterministic.
 Expected values come from outside the runtime: the `canopen` library reads the drive's PDO
@@ -23,11 +23,11 @@ from drive_emulator.device import State
 from drive_emulator.plant import Plant
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams
 from firmware_py.pdff import PdffError, pdff_reference
-from tools.cyclic import (BlockStopped, CyclicCsvRuntime, CyclicError, DriveFault, GainError,
+from tools.master.cyclic import (BlockStopped, CyclicCsvRuntime, CyclicError, DriveFault, GainError,
                           SetupError)
-from tools.ident.pipeline import run_on_drive
-from tools.ident.simulate import Gains, Trajectory, move_345
-from tools.link import DriveLost
+from tools.emulated.offline import run_on_drive
+from tools.model.simulate import Gains, Trajectory, move_345
+from tools.links.base import DriveLost
 
 NODE = 3
 LEAD_MM = 20.0                    # the default plant's screw lead (the drive has no 0x6092 yet)

@@ -21,12 +21,12 @@ from drive_emulator.zhao import ZhaoParams, frequency_response
 from protocol.od import DataType
 from tools.cli import main
 from tools.ident.jobs import identify_job
-from tools.ident.model import default_datasheet
-from tools.ident.pipeline import SweepConfig
+from tools.model.document import default_datasheet
+from tools.model.pipeline import SweepConfig
 from tools.ident.sweep_canopen import SweepRefused, prepare_drive, sweep_over_canopen
-from tools.ident.tffit import true_groups
-from tools.link_canopen import CanopenLink
-from tools.profile import DriveProfile
+from tools.model.tffit import true_groups
+from tools.links.canopen import CanopenLink
+from tools.profiles.profile import DriveProfile
 
 _channels = itertools.count()
 NODE = 1

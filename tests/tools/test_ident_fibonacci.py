@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools.ident import IdentError
-from tools.ident.fibonacci import evaluations_for, fibonacci_numbers, fibonacci_search
+from tools.model import IdentError
+from tools.model.fibonacci import evaluations_for, fibonacci_numbers, fibonacci_search
 
 UNIMODAL = [
     ("parabola", lambda c: (lambda x: (x - c) ** 2)),

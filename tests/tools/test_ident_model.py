@@ -10,14 +10,14 @@ import pytest
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams, frequency_response
 from firmware_py.tables import StiffnessTable
 from tools.cli import main
-from tools.ident import IdentError
-from tools.ident.flow import comparison_rows, reduction_vs_zn
-from tools.ident.heuristic import heuristic_gains, velocity_bandwidth_hz
-from tools.ident.model import (default_datasheet, identify_document, load_datasheet, load_model,
+from tools.model import IdentError
+from tools.model.flow import comparison_rows, reduction_vs_zn
+from tools.model.heuristic import heuristic_gains, velocity_bandwidth_hz
+from tools.model.document import (default_datasheet, identify_document, load_datasheet, load_model,
                                save_model)
-from tools.ident.pipeline import sweep
-from tools.ident.simulate import PlantModel
-from tools.ident.tffit import true_groups
+from tools.emulated.offline import sweep
+from tools.model.simulate import PlantModel
+from tools.model.tffit import true_groups
 
 
 def _true_plant(p=ZhaoParams()):
@@ -148,9 +148,9 @@ def test_optimize_command_writes_gains_with_three_sets(tmp_path, identified, cap
     assert on_disk["sets"] == out["sets"]
     assert (tmp_path / "tuning_rounds.png").stat().st_size > 1000
     # the Fibonacci set is better than ZN on the model's own cost (what it minimised)
-    from tools.ident.flow import gains_from_document
-    from tools.ident.pipeline import default_trajectories
-    from tools.ident.simulate import tracking_cost
+    from tools.model.flow import gains_from_document
+    from tools.model.pipeline import default_trajectories
+    from tools.model.simulate import tracking_cost
     plant, _ = load_model(tmp_path / "model.json")
     sets = gains_from_document(out)
     trajs = default_trajectories()
@@ -165,7 +165,7 @@ def test_optimize_command_refuses_a_missing_model_with_exit_2(tmp_path, capsys):
 
 def test_optimize_with_the_stroke_records_it_and_validate_rebuilds_the_same_set(tmp_path,
                                                                                identified, capsys):
-    from tools.ident.flow import trajectories_from_document
+    from tools.model.flow import trajectories_from_document
     _, doc = identified
     save_model(tmp_path / "model.json", doc)
     assert main(["optimize", "--model", str(tmp_path / "model.json"), "--stroke", "0.2",

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from drive_emulator.zhao import ZhaoParams, transfer_function
-from tools.ident import IdentError
-from tools.ident.fibonacci import evaluations_for
-from tools.ident.optimize import TuneConfig, admissible, model_ranges, tune
-from tools.ident.simulate import Gains, PlantModel, closed_loop_poles, move_345, tracking_cost
-from tools.ident.zn import ultimate_gain
+from tools.model import IdentError
+from tools.model.fibonacci import evaluations_for
+from tools.model.optimize import TuneConfig, admissible, model_ranges, tune
+from tools.model.simulate import Gains, PlantModel, closed_loop_poles, move_345, tracking_cost
+from tools.model.zn import ultimate_gain
 
 
 def plant():

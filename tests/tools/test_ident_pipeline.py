@@ -4,8 +4,9 @@ import math
 
 import pytest
 
-from tools.ident import IdentError
-from tools.ident.pipeline import SweepConfig, run_offline, sweep
+from tools.model import IdentError
+from tools.emulated.offline import run_offline, sweep
+from tools.model.pipeline import SweepConfig
 from drive_emulator.zhao import ZhaoDrive
 
 

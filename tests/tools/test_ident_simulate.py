@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams, transfer_function
-from tools.ident import IdentError
-from tools.ident.optimize import TuneConfig
-from tools.ident.pipeline import run_on_drive
-from tools.ident.simulate import (Gains, PlantModel, SimResult, Trajectory, closed_loop_poles,
+from tools.model import IdentError
+from tools.model.optimize import TuneConfig
+from tools.emulated.offline import run_on_drive
+from tools.model.simulate import (Gains, PlantModel, SimResult, Trajectory, closed_loop_poles,
                                   move_345, simulate, step_metrics, step_trajectory, stroke)
-from tools.ident.zn import ultimate_gain, zn_pd
+from tools.model.zn import ultimate_gain, zn_pd
 
 
 def true_plant():
@@ -71,7 +71,7 @@ def test_simulated_p_loop_decays_below_and_grows_above_ultimate_gain():
 
 
 def test_zn_pd_rule_is_0_8_ku_and_tu_over_8():
-    from tools.ident.zn import Ultimate
+    from tools.model.zn import Ultimate
     g = zn_pd(Ultimate(ku_per_s=100.0, tu_s=0.04, w_u_radps=157.0))
     assert g.kp_per_s == pytest.approx(80.0)
     assert g.kd == pytest.approx(80.0 * 0.005)
@@ -100,7 +100,7 @@ def test_trajectory_length_mismatch_raises():
 def test_simulate_with_varying_inertia_close_to_drive_with_varying_inertia():
     # two realisations of a time-varying inertia (canonical form vs physical states, and a
     # quantised vs a 0.2 %-step inertia): equal for constant inertia, close when it varies
-    from tools.ident.pipeline import default_trajectories
+    from tools.model.pipeline import default_trajectories
     gains = Gains(200.0, 1.5, 0.003)
     for tr in default_trajectories():
         fast = simulate(true_plant(), gains, tr)

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools.ident import IdentError
-from tools.ident.sinefit import coefficient_sigma, fit_sine, frequency_point
+from tools.model import IdentError
+from tools.model.sinefit import coefficient_sigma, fit_sine, frequency_point
 
 
 @settings(max_examples=50, deadline=None)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams, transfer_function
-from tools.ident import IdentError
-from tools.ident.pipeline import SweepConfig, sweep
-from tools.ident.tffit import (Datasheet, fit_errors, fit_tf, freqresp, groups, physical_values,
+from tools.model import IdentError
+from tools.emulated.offline import sweep
+from tools.model.pipeline import SweepConfig
+from tools.model.tffit import (Datasheet, fit_errors, fit_tf, freqresp, groups, physical_values,
                                true_groups)
 
 
@@ -78,7 +79,7 @@ def test_physical_values_from_datasheet_solve_inductance_gain_and_feedback(noisy
 
 def test_physical_values_underdetermined_reports_unresolved():
     num, den = transfer_function(ZhaoParams())
-    from tools.ident.tffit import TfFit
+    from tools.model.tffit import TfFit
     fit = TfFit(tuple(num / den[0]), tuple(den / den[0]), 0, 0, 0.0)
     g = groups(fit, 2.0, 200.0, 0.106)
     pv = physical_values(g, Datasheet(torque_constant_nm_per_a=1.58), 0.106)

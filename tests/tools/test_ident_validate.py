@@ -17,10 +17,11 @@ import pytest
 from drive_emulator import DriveEmulator
 from drive_emulator.plant import Plant
 from drive_emulator.zhao import ZhaoParams
-from tools.cyclic import CyclicCsvRuntime
-from tools.ident import IdentError
-from tools.ident.pipeline import default_trajectories, run_offline
-from tools.ident.simulate import Gains, move_345
+from tools.master.cyclic import CyclicCsvRuntime
+from tools.model import IdentError
+from tools.emulated.offline import run_offline
+from tools.model.pipeline import default_trajectories
+from tools.model.simulate import Gains, move_345
 from tools.ident.validate import validate_over_canopen
 
 NODE = 4

@@ -12,9 +12,9 @@ import dataclasses
 import pytest
 
 from tests.drive_emulator.test_modbus_fixtures import NODE, FakeDrive, drive_like_od, served
-from tools.link import ApplyError, DriveLost, LinkError, LogOverrun
-from tools.link_modbus import ModbusLink
-from tools.profile import DriveProfile
+from tools.links.base import ApplyError, DriveLost, LinkError, LogOverrun
+from tools.links.modbus import ModbusLink
+from tools.profiles.profile import DriveProfile
 
 
 @pytest.fixture

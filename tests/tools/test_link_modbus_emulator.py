@@ -14,10 +14,10 @@ import pytest
 
 from drive_emulator.device import DriveEmulator
 from drive_emulator.modbus_server import start_drive_modbus_server
-from tools.link import state_name
-from tools.link_canopen import CanopenLink
-from tools.link_modbus import ModbusLink
-from tools.profile import DriveProfile
+from tools.links.base import state_name
+from tools.links.canopen import CanopenLink
+from tools.links.modbus import ModbusLink
+from tools.profiles.profile import DriveProfile
 
 NODE = 2
 

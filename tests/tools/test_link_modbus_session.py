@@ -17,10 +17,10 @@ import pytest
 
 from drive_emulator.device import DriveEmulator
 from drive_emulator.modbus_server import start_drive_modbus_server
-from tools.link_canopen import CanopenLink
-from tools.link_modbus import ModbusLink
-from tools.profile import DriveProfile
-from tools.session import SessionOptions, TuningSession
+from tools.links.canopen import CanopenLink
+from tools.links.modbus import ModbusLink
+from tools.profiles.profile import DriveProfile
+from tools.session.loop import SessionOptions, TuningSession
 
 NODE = 1
 # Realtime timing sped up: the drive's own clock, 40 simulated s per wall s (a session takes

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.profile import LOGICAL_PARAMS, DriveProfile, ProfileError
+from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile, ProfileError
 
 DEFAULT = Path(__file__).resolve().parents[2] / "tools" / "profiles" / "emulated_drive.toml"
 

@@ -1,6 +1,6 @@
 """The tuning session end to end over CANopen on python-can's virtual bus (issue 5).
 
-Every test runs the real session (tools.runner.run_canopen_session / `servotune demo`) against
+Every test runs the real session (tools.session.runner.run_canopen_session / `servotune demo`) against
 the real emulated drive (drive_emulator.DriveEmulator), each on its own can.Bus of one virtual
 channel. What is asserted is what a user cares about: better tracking, a right inertia estimate,
 no lost records, parameters inside the drive's limits, a complete session folder, and that a lost
@@ -28,12 +28,12 @@ from drive_emulator.params import PARAMETERS
 from drive_emulator.plant import Plant
 from protocol.errors import SdoAbortError
 from tools.cli import main
-from tools.link import LinkError
-from tools.logtable import COLUMNS, read_csv
-from tools.profile import LOGICAL_PARAMS, DriveProfile
-from tools.runner import run_canopen_session
-from tools.session import SessionError, SessionOptions
-from tools.trace import log_from_trace
+from tools.links.base import LinkError
+from tools.logs.table import COLUMNS, read_csv
+from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+from tools.session.runner import run_canopen_session
+from tools.session.loop import SessionError, SessionOptions
+from tools.logs.trace import log_from_trace
 
 ROOT = Path(__file__).resolve().parents[2]
 LIMITS = {spec.index: (spec.min_raw, spec.max_raw) for spec in PARAMETERS}
@@ -333,9 +333,9 @@ def test_log_overrun_costs_the_overwritten_records_and_the_session_goes_on(tmp_p
     # A 1 ms log period fills the drive's 20,000-record ring in 20 s of drive time: after 25 s,
     # records 0..~4,999 are gone. The link reports the overrun; the session's fetch counts
     # the lost records and reads on from the oldest record held.
-    from tools.link import LogOverrun
-    from tools.link_canopen import CanopenLink
-    from tools.session import TuningSession
+    from tools.links.base import LogOverrun
+    from tools.links.canopen import CanopenLink
+    from tools.session.loop import TuningSession
 
     channel = f"e2e-{uuid.uuid4().hex}"
     drive_bus = can.Bus(interface="virtual", channel=channel)

@@ -21,8 +21,8 @@ from protocol.canbus import CanPort
 from protocol.od import Access, DataType, ObjectDictionary, OdEntry
 from protocol.sdo import SdoClient, SdoServer
 from tools.cli import main
-from tools.logtable import COLUMNS, read_csv
-from tools.trace import TraceError, log_from_trace
+from tools.logs.table import COLUMNS, read_csv
+from tools.logs.trace import TraceError, log_from_trace
 
 NODE = 5
 N_RECORDS = 230

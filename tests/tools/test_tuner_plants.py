@@ -1,5 +1,5 @@
 """The tuner with the emulated drive's [tuner] overrides, on plants of the calibration grid
-(tools.tuneprobe: the session's loop without a bus): it must improve MAE_vel on the factory
+(tools.emulated.tuneprobe: the session's loop without a bus): it must improve MAE_vel on the factory
 set, never make a window worse than the factory set's, never fault, finish converged, and
 estimate the inertia ratio within 15 % (issue 5). About 25 s on this machine."""
 
@@ -9,8 +9,8 @@ import pytest
 
 from firmware_py.config import TunerConfig
 from firmware_py.params import TunerParams
-from tools.profile import DriveProfile
-from tools.tuneprobe import plant_with, simulate_session
+from tools.profiles.profile import DriveProfile
+from tools.emulated.tuneprobe import plant_with, simulate_session
 
 OVERRIDES = DriveProfile.default().tuner
 

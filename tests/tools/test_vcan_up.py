@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from hypothesis import given, strategies as st
 
-from tools.cli import JobError, UserError
-from tools.cmd_vcan_up import HostPaths, validate_name, vcan_up
+from tools.errors import JobError, UserError
+from tools.commands.vcan_up import HostPaths, validate_name, vcan_up
 
 RELEASE = "6.1.0-50-amd64"
 SERVOTUNE = Path(sys.executable).with_name("servotune")

@@ -16,8 +16,8 @@ import sys
 from tests.vcan.conftest import ROOT
 
 # Modules that a bare `servotune --help` must not load (each is seconds in the guest).
-HEAVY = ("numpy", "matplotlib", "drive_emulator", "firmware_py", "tools.session",
-         "tools.runner", "tools.report", "tools.trace", "tools.logtable", "protocol.eds",
+HEAVY = ("numpy", "matplotlib", "drive_emulator", "firmware_py", "tools.session.loop",
+         "tools.session.runner", "tools.session.report", "tools.logs.trace", "tools.logs.table", "protocol.eds",
          "canopen")
 
 
@@ -31,26 +31,26 @@ def _modules_after(code: str) -> set[str]:
 
 def test_build_parser_with_every_subcommand_imports_no_heavy_module():
     loaded = _modules_after("from tools.cli import build_parser\nbuild_parser()")
-    assert "tools.cmd_tune" in loaded and "tools.cmd_emulate" in loaded   # it did register
+    assert "tools.commands.tune" in loaded and "tools.commands.emulate" in loaded   # it did register
     heavy = sorted(m for m in loaded if any(m == h or m.startswith(h + ".") for h in HEAVY))
     assert heavy == []
 
 
 def test_emulate_timing_choices_match_the_device():
     from drive_emulator.device import TIMING_MODES as device_modes
-    from tools.cmd_emulate import TIMING_MODES
+    from tools.commands.emulate import TIMING_MODES
     assert TIMING_MODES == device_modes
 
 
 def test_tune_trace_formats_match_the_runner():
-    from tools.cmd_tune import TRACE_FORMATS
-    from tools.runner import TRACE_FORMATS as runner_formats
+    from tools.commands.tune import TRACE_FORMATS
+    from tools.session.runner import TRACE_FORMATS as runner_formats
     assert TRACE_FORMATS == runner_formats
 
 
 def test_export_formats_and_trace_suffixes_match_their_modules():
-    from tools.cmd_export import FORMATS, TRACE_SUFFIXES
-    from tools.logtable import FORMATS as table_formats
-    from tools.trace import TRACE_SUFFIXES as trace_suffixes
+    from tools.commands.export import FORMATS, TRACE_SUFFIXES
+    from tools.logs.table import FORMATS as table_formats
+    from tools.logs.trace import TRACE_SUFFIXES as trace_suffixes
     assert FORMATS == table_formats
     assert TRACE_SUFFIXES == trace_suffixes

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.vcan.conftest import CHANNEL, SERVOTUNE_START_S, run_tool
-from tools.cmd_vcan_up import vcan_up
+from tools.commands.vcan_up import vcan_up
 
 pytestmark = [pytest.mark.vcan, pytest.mark.timeout(2 * SERVOTUNE_START_S)]
 

@@ -1,11 +1,4 @@
-"""Servo identification and model-based PD + acceleration feed-forward tuning (seed 000, issue 7).
-
-Modules: ``sinefit`` (eqs. 12-15), ``tffit`` (invfreqs-like transfer-function fit and the
-identifiable parameter groups), ``fibonacci`` (Fibonacci search), ``simulate`` (the identified
-model under the PD + FF controller along trajectories, eq. 18 cost), ``zn`` (Ziegler-Nichols
-baseline), ``optimize`` (Kp, then Kd, then Kaff), ``plots`` and ``pipeline`` (the offline flow).
+"""Identification and validation over the bus: the frequency sweep over CANopen, the gain sets
+run through the cyclic master, and the jobs behind `servotune identify / optimize / validate`.
+The numerics they use are in ``tools.model``.
 """
-
-
-class IdentError(Exception):
-    """Root of the identification/tuning exceptions; the message says what to change."""

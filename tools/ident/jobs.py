@@ -5,7 +5,7 @@ Each job writes its files into an output folder atomically and returns its docum
 identify   sweep with the drive's generator and trace -> model.json, bode.png
 optimize   Fibonacci tuning + Ziegler-Nichols + heuristic on model.json -> gains.json,
            tuning_rounds.png
-validate   the gain sets on the drive over CANopen at the SYNC period (tools.cyclic): step
+validate   the gain sets on the drive over CANopen at the SYNC period (tools.master.cyclic): step
            response and tracking cost -> comparison.json, step_responses.png
 
 The drive is left as found: the generator is stopped and the power stage switched off after the
@@ -20,15 +20,15 @@ from typing import Callable
 
 from protocol.errors import ProtocolError
 from protocol.od import DataType
-from tools.atomic import atomic_write_json
-from tools.ident import IdentError
-from tools.ident.model import DriveSettings, identify_document, save_model
-from tools.ident.optimize import TuneConfig
-from tools.ident.pipeline import SweepConfig
-from tools.ident.simulate import PlantModel
+from tools.logs.atomic import atomic_write_json
+from tools.model import IdentError
+from tools.model.document import DriveSettings, identify_document, save_model
+from tools.model.optimize import TuneConfig
+from tools.model.pipeline import SweepConfig
+from tools.model.simulate import PlantModel
 from tools.ident.sweep_canopen import GEN_INDEX, prepare_drive, sweep_over_canopen
-from tools.ident.tffit import Datasheet, TfFit
-from tools.link import LinkError
+from tools.model.tffit import Datasheet, TfFit
+from tools.links.base import LinkError
 
 __all__ = ["identify_job", "optimize_job", "validate_job"]
 
@@ -49,7 +49,7 @@ def identify_job(link, out_dir: Path, cfg: SweepConfig, datasheet: Datasheet,
                  settings: DriveSettings, *, trace_rate_hz: int | None = None,
                  progress: Progress = lambda line: None) -> dict:
     """Sweep the drive behind ``link`` (connected), fit, write model.json and bode.png."""
-    from tools.ident import plots
+    from tools.model import plots
 
     out_dir.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
@@ -76,8 +76,8 @@ def identify_job(link, out_dir: Path, cfg: SweepConfig, datasheet: Datasheet,
 def optimize_job(plant: PlantModel, out_dir: Path, cfg: TuneConfig = TuneConfig(),
                  trajectories=None, progress: Progress = lambda line: None) -> dict:
     """Tune on the identified model; write gains.json and tuning_rounds.png."""
-    from tools.ident import plots
-    from tools.ident.flow import optimize_document
+    from tools.model import plots
+    from tools.model.flow import optimize_document
 
     out_dir.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
@@ -100,9 +100,9 @@ def validate_job(bus, node_id: int, out_dir: Path, gain_sets: dict, *, interface
                  settle_s: float = 0.3, period_s: float = 0.001,
                  progress: Progress = lambda line: None) -> dict:
     """Run every gain set on the drive (CSV over PDOs at the SYNC period) and compare them."""
-    from tools.cyclic import CyclicCsvRuntime
-    from tools.ident.flow import reduction_vs_zn
-    from tools.ident.pipeline import default_trajectories
+    from tools.master.cyclic import CyclicCsvRuntime
+    from tools.model.flow import reduction_vs_zn
+    from tools.model.pipeline import default_trajectories
     from tools.ident.validate import validate_over_canopen
 
     out_dir.mkdir(parents=True, exist_ok=True)

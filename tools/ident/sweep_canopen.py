@@ -28,10 +28,10 @@ import numpy as np
 
 from protocol.errors import SdoAbortError
 from protocol.od import DataType
-from tools.ident import IdentError
-from tools.ident.pipeline import Sweep, SweepConfig
-from tools.ident.sinefit import frequency_point
-from tools.link import LinkError, state_name
+from tools.model import IdentError
+from tools.model.pipeline import Sweep, SweepConfig
+from tools.model.sinefit import frequency_point
+from tools.links.base import LinkError, state_name
 
 __all__ = ["GEN_INDEX", "TRACE_INDEX", "FEED_INDEX", "TraceInfo", "feed_um_per_rev",
            "trace_info", "prepare_drive", "sweep_plan", "sweep_over_canopen", "SweepRefused"]

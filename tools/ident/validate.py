@@ -1,4 +1,4 @@
-"""Validation of gain sets on a drive over CANopen (issue 7, item 7), through tools.cyclic.
+"""Validation of gain sets on a drive over CANopen (issue 7, item 7), through tools.master.cyclic.
 
 For each named gain set the PD + feed-forward block runs on the drive at the SYNC period:
 
@@ -24,9 +24,9 @@ import math
 
 import numpy as np
 
-from tools.cyclic import CyclicCsvRuntime, check_gains
-from tools.ident import IdentError
-from tools.ident.simulate import Gains, SimResult, Trajectory, step_metrics, step_trajectory
+from tools.master.cyclic import CyclicCsvRuntime, check_gains
+from tools.model import IdentError
+from tools.model.simulate import Gains, SimResult, Trajectory, step_metrics, step_trajectory
 
 __all__ = ["validate_over_canopen"]
 
@@ -39,7 +39,7 @@ def validate_over_canopen(runtime: CyclicCsvRuntime, gain_sets: dict[str, Gains]
 
     ``runtime`` must be set up (``setup()`` or inside its ``with`` block). ``responses``, when a
     dict is given, receives the step response of each set by name; ``plot_path`` writes them as
-    a figure like the seed's Fig. 12 (``tools.ident.plots.step_responses``).
+    a figure like the seed's Fig. 12 (``tools.model.plots.step_responses``).
     """
     if not gain_sets:
         raise IdentError("validation needs at least one gain set")
@@ -74,6 +74,6 @@ def validate_over_canopen(runtime: CyclicCsvRuntime, gain_sets: dict[str, Gains]
     if responses is not None:
         responses.update(got)
     if plot_path is not None:
-        from tools.ident import plots
+        from tools.model import plots
         plots.step_responses(plot_path, got, step_rad)
     return out

@@ -1,0 +1,1 @@
+"""The `servotune` subcommands: one module per subcommand, each with ``register(sub)``."""

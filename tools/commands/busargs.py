@@ -1,0 +1,53 @@
+"""python-can's usual connection arguments for every command that opens a bus."""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+from tools.errors import UserError
+
+if TYPE_CHECKING:
+    import can
+
+
+def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None = 1) -> None:
+    g = p.add_argument_group(
+        "CAN bus (python-can; omitted values come from python-can's configuration file and "
+        "environment, as can.Bus() does)")
+    g.add_argument("--interface", "-i", help="python-can interface, e.g. socketcan, virtual, pcan")
+    g.add_argument("--channel", "-c", help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
+    g.add_argument("--bitrate", "-b", type=int, help="bit rate [bit/s], e.g. 500000")
+    g.add_argument("--node-id", "-n", type=node_id, default=node_id_default,
+                   help="CANopen node id of the drive, 1..127 (default: %(default)s)" if node_id_default
+                   else "CANopen node id of the drive, 1..127 (default: any node in a trace, 1 live)")
+
+
+def node_id(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 1 <= value <= 127:
+        raise argparse.ArgumentTypeError(f"node id must be 1..127 (got {value})")
+    return value
+
+
+def describe(args: argparse.Namespace) -> str:
+    iface = args.interface or "default interface"
+    return f"{iface}:{args.channel}" if args.channel else iface
+
+
+def open_bus(args: argparse.Namespace, **extra) -> "can.BusABC":
+    import can
+
+    kwargs = {k: getattr(args, k) for k in ("interface", "channel", "bitrate")
+              if getattr(args, k, None) is not None}
+    kwargs.update(extra)
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanInterfaceNotImplementedError, can.CanInitializationError, OSError,
+            ValueError, ImportError) as exc:
+        raise UserError(
+            f"cannot open the CAN bus {describe(args)} ({exc}); check --interface/--channel "
+            "(for vcan0 run `servotune vcan-up` first)") from None

@@ -1,0 +1,246 @@
+"""`servotune demo`: the main job on the embedded default.
+
+An emulated drive (sync timing) on a python-can virtual bus in this process, starting from the
+paper's factory defaults (its Table 2), and a full tuning session for each scenario. Prints a
+before/after table per scenario in the shape of the paper's Tables 2/3/5 and writes the plots.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import uuid
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tools.errors import JobError, UserError
+from tools.commands.tune import add_session_arguments, load_profile, options_from_args
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    from drive_emulator.plant import Plant
+
+SCENARIOS = {"constant": "constant", "variable": "variable"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="tune the embedded emulated drive from factory defaults (the main job)",
+        description=(
+            "Run the whole product on the embedded default: an emulated 400 W drive on a "
+            "python-can virtual bus in this process, starting from the paper's factory defaults, "
+            "tuned by a full session per scenario. Prints before/after tables and writes each "
+            "session folder with its plots."),
+    )
+    p.add_argument("--scenario", choices=("constant", "variable", "all", "identify"),
+                   default="all",
+                   help="constant / variable: tune the 400 W drive with the heuristic tuner "
+                        "(seed 001) on that test-run program; all: both; identify: the seed 000 "
+                        "flow on the emulated zhao drive (sweep, fit, Fibonacci tuning, "
+                        "comparison with Ziegler-Nichols and the heuristic set over CANopen) "
+                        "(default: %(default)s)")
+    p.add_argument("--plant", type=Path,
+                   help="plant TOML file (default: the built-in plant; for --scenario identify "
+                        "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
+    p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
+    add_session_arguments(p)
+    p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
+
+
+def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
+    import can
+
+    from drive_emulator import DriveEmulator
+    from tools.session.runner import run_canopen_session
+
+    channel = f"servotune-demo-{uuid.uuid4().hex[:8]}"
+    drive_bus = can.Bus(interface="virtual", channel=channel)
+    master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed)
+    emulator.start()
+    try:
+        options = options_from_args(args, name, SCENARIOS[name])
+        return run_canopen_session(
+            master_bus, 1, profile, options, out / name, interface_desc=f"virtual:{channel}",
+            lockstep=True, trace_format=args.trace_format, quiet=args.quiet or args.json,
+            true_inertia_ratio_pct=plant.load.inertia_ratio_pct)
+    finally:
+        emulator.stop()
+        master_bus.shutdown()
+        drive_bus.shutdown()
+
+
+def _virtual_pair():
+    import can
+
+    channel = f"servotune-demo-{uuid.uuid4().hex[:8]}"
+    return (channel, can.Bus(interface="virtual", channel=channel),
+            can.Bus(interface="virtual", channel=channel, receive_own_messages=True))
+
+
+def zhao_plant(path: Path | None) -> Plant:
+    from importlib import resources
+
+    from drive_emulator.plant import Plant, PlantError
+
+    try:
+        if path is not None:
+            return Plant.from_toml(path)
+        with resources.as_file(resources.files("drive_emulator").joinpath("zhao_plant.toml")) as f:
+            return Plant.from_toml(f)
+    except PlantError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"{path}: {exc.strerror}") from None
+
+
+def with_load(plant: Plant, load_inertia_kgm2: float) -> Plant:
+    """The same drive with the load mounted (zhao kind: [zhao] load_inertia_kgm2)."""
+    import dataclasses
+
+    if plant.model.kind != "zhao":
+        return plant
+    return dataclasses.replace(
+        plant, zhao=dataclasses.replace(plant.zhao, load_inertia_kgm2=load_inertia_kgm2))
+
+
+def run_identify(args) -> int:
+    """Seed 000 on the embedded zhao drive: identify, optimize, validate (both over CANopen)."""
+    from drive_emulator import DriveEmulator
+    from protocol.errors import ProtocolError
+    from tools.commands.identify import summary_lines
+    from tools.commands.optimize import gains_lines
+    from tools.master.cyclic import CyclicError
+    from tools.model import IdentError
+    from tools.model.flow import comparison_rows, gains_from_document, reduction_text
+    from tools.ident.jobs import identify_job, optimize_job, validate_job
+    from tools.model.document import default_datasheet
+    from tools.model.pipeline import SweepConfig
+    from tools.model.simulate import PlantModel
+    from tools.links.base import LinkError
+    from tools.links.canopen import CanopenLink
+    from tools.profiles.profile import DriveProfile
+    from tools.session.runner import default_out_dir
+
+    quiet = args.quiet or args.json
+    out = (args.out or default_out_dir("demo")) / "identify"
+
+    def progress(line: str) -> None:
+        if not quiet:
+            print(f"[identify] {line}", file=sys.stderr, flush=True)
+
+    plant = zhao_plant(args.plant)
+    datasheet, settings = default_datasheet()
+    try:
+        # 1. the drive on the bench (no load): sweep over CANopen
+        channel, drive_bus, master_bus = _virtual_pair()
+        emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed)
+        emulator.start()
+        link = CanopenLink(master_bus, 1, DriveProfile.default(),
+                           interface_desc=f"virtual:{channel}", lockstep=True)
+        try:
+            link.connect()
+            ident = identify_job(link, out, SweepConfig(), datasheet, settings, progress=progress)
+        finally:
+            link.close()
+            emulator.stop()
+            master_bus.shutdown()
+            drive_bus.shutdown()
+        # 2. model-based tuning on the identified model
+        m = ident["model"]
+        model = PlantModel(tuple(m["num"]), tuple(m["den"]), m["rotor_inertia_kgm2"])
+        gains = optimize_job(model, out, progress=progress)
+        # 3. the drive with its load mounted: every set over CANopen, CSV at the 1 ms SYNC
+        load = gains["validation_load_inertia_kgm2"]
+        progress(f"mounting the load: {load * 1e3:.2f}e-3 kg m^2 on the shaft")
+        channel, drive_bus, master_bus = _virtual_pair()
+        emulator = DriveEmulator(drive_bus, node_id=1, plant=with_load(plant, load),
+                                 timing="sync", seed=args.seed + 1)
+        emulator.start()
+        try:
+            val = validate_job(master_bus, 1, out, gains_from_document(gains),
+                               interface_desc=f"virtual:{channel}", lockstep=True,
+                               progress=progress)
+        finally:
+            emulator.stop()
+            master_bus.shutdown()
+            drive_bus.shutdown()
+    except IdentError as exc:
+        raise UserError(str(exc)) from None
+    except (CyclicError, LinkError, ProtocolError) as exc:
+        raise JobError(f"scenario identify: {exc}") from None
+    doc = {
+        "scenario": "identify",
+        "fit.max_amp_err_db": ident["fit"]["max_amp_err_db"],
+        "fit.max_phase_err_deg": ident["fit"]["max_phase_err_deg"],
+        "gains.kp": gains["gains"]["kp"],
+        "gains.kd": gains["gains"]["kd"],
+        "gains.kaff": gains["gains"]["kaff"],
+        "fit": ident["fit"],
+        "gains": gains["gains"],
+        "comparison": val["comparison"],
+        "reduction_vs_zn_pct": val["reduction_vs_zn_pct"],
+        "model": ident["model"],
+        "groups": ident["groups"],
+        "physical": ident["physical"],
+        "sweep": ident["sweep"],
+        "sets": gains["sets"],
+        "ziegler_nichols": gains["ziegler_nichols"],
+        "heuristic": gains["heuristic"],
+        "tuning": gains["tuning"],
+        "validation": {k: val[k] for k in ("step_rad", "settle_s", "period_s", "trajectories",
+                                           "last_run_cycles", "wall_s")},
+        "validation_load_inertia_kgm2": load,
+        "files": ident["files"] + gains["files"] + val["files"],
+    }
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print()
+    print("\n".join(summary_lines(ident)))
+    print()
+    print("\n".join(gains_lines(gains)))
+    print()
+    print(f"on the emulated drive with the load mounted ({load * 1e3:.2f}e-3 kg m^2), over "
+          "CANopen, CSV at the 1 ms SYNC:")
+    print("\n".join(comparison_rows(val["comparison"])))
+    print(reduction_text(val["reduction_vs_zn_pct"]) + " (seed 000: >= 50 % on tracking)")
+    print(f"\nmodel, gains, comparison and plots: {out}")
+    return 0
+
+
+def run(args) -> int:
+    from drive_emulator.plant import Plant, PlantError
+
+    if args.scenario == "identify":
+        return run_identify(args)
+    from tools.links.base import LinkError
+    from tools.session.report import summary_lines
+    from tools.session.runner import default_out_dir
+    from tools.session.loop import SessionError
+
+    try:
+        plant = Plant.from_toml(args.plant) if args.plant else Plant.default()
+    except PlantError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"{args.plant}: {exc.strerror}") from None
+    profile = load_profile(args.profile)
+    out = args.out or default_out_dir("demo")
+    names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    results = []
+    for name in names:
+        if not (args.quiet or args.json):
+            print(f"\n=== scenario {name}: tuning from the factory defaults ===", file=sys.stderr)
+        try:
+            results.append(run_scenario(name, plant, args, out, profile))
+        except (LinkError, SessionError) as exc:
+            raise JobError(f"scenario {name}: {exc}") from None
+    if args.json:
+        print(json.dumps({"scenarios": results}, indent=2))
+    else:
+        for r in results:
+            print()
+            print("\n".join(summary_lines(r)))
+        print(f"\nsession folders and plots: {out}")
+    return 0

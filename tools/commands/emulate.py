@@ -1,0 +1,147 @@
+"""`servotune emulate`: run the emulated CiA 402 servo drive on a CAN bus until SIGINT/SIGTERM.
+
+    servotune emulate --interface virtual --channel demo --node-id 1 --timing sync
+
+Prints one start-up line, runs until interrupted and exits 0 after a clean stop. A bad
+argument (interface, channel, plant or params file, node id) is one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from protocol.cobid import check_node_id
+from protocol.errors import NodeIdError
+from tools.errors import JobError, UserError
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    import can
+
+# drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
+# the emulator (numpy, python-can): every servotune start registers this parser.
+# tests/vcan/test_cli_start.py checks that the two agree.
+TIMING_MODES = ("sync", "realtime", "free")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "emulate",
+        help="run the emulated CiA 402 servo drive on a CAN bus",
+        description=(
+            "Run the emulated 400 W servo drive as a CANopen CiA 402 device on a python-can "
+            "bus until SIGINT or SIGTERM. Timing: sync = each SYNC advances simulated time by "
+            "0x1006 (deterministic lock-step), realtime = paced to the wall clock, free = as "
+            "fast as possible."
+        ),
+    )
+    p.add_argument("--interface", required=True,
+                   help="python-can interface (virtual, socketcan, pcan, ...)")
+    p.add_argument("--channel", required=True, help="python-can channel (e.g. vcan0)")
+    p.add_argument("--bitrate", type=int, default=None, help="bit rate in bit/s (hardware)")
+    p.add_argument("--node-id", type=int, required=True, help="CANopen node id 1..127")
+    p.add_argument("--plant", type=Path, default=None, metavar="FILE",
+                   help="plant TOML file (default: the built-in default plant)")
+    p.add_argument("--params", type=Path, default=None, metavar="FILE",
+                   help="drive parameter JSON file: read at start-up, written by 0x1010 save")
+    p.add_argument("--timing", choices=TIMING_MODES, default="realtime",
+                   help="simulation timing (default realtime)")
+    p.add_argument("--seed", type=int, default=1, help="random seed of the disturbances")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="realtime timing: simulated seconds per wall-clock second "
+                        "(default 1 = real time; e.g. 20 for a faster test bench)")
+    p.add_argument("--modbus", metavar="HOST:PORT", default=None,
+                   help="also serve the drive over Modbus TCP at HOST:PORT (e.g. "
+                        "127.0.0.1:5020; ':5020' binds 127.0.0.1); unit id = node id")
+    p.set_defaults(func=run)
+
+
+def _open_bus(args: argparse.Namespace) -> can.BusABC:
+    import can
+
+    kwargs = {"interface": args.interface, "channel": args.channel}
+    if args.bitrate is not None:
+        kwargs["bitrate"] = args.bitrate
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, ValueError, OSError, ImportError, NotImplementedError) as exc:
+        raise UserError(f"cannot open CAN interface {args.interface!r} channel "
+                        f"{args.channel!r}: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from drive_emulator.device import DeviceConfigError, DriveEmulator
+    from drive_emulator.plant import Plant, PlantError
+
+    try:
+        node_id = check_node_id(args.node_id)
+    except NodeIdError as exc:
+        raise UserError(str(exc)) from None
+    if args.bitrate is not None and args.bitrate <= 0:
+        raise UserError(f"--bitrate must be > 0 (got {args.bitrate})")
+    if args.plant is not None:
+        if not args.plant.is_file():
+            raise UserError(f"{args.plant}: no such plant file")
+        try:
+            plant = Plant.from_toml(args.plant)
+        except PlantError as exc:
+            raise UserError(f"{args.plant}: {exc}") from None
+        except (OSError, ValueError) as exc:
+            raise UserError(f"{args.plant}: cannot read the plant file ({exc})") from None
+    else:
+        plant = Plant.default()
+    if args.params is not None and not args.params.parent.is_dir():
+        raise UserError(f"{args.params.parent}: no such folder for the params file")
+    modbus_addr = None
+    if args.modbus is not None:
+        from drive_emulator.modbus_server import ModbusServerError, parse_modbus_address
+        try:
+            modbus_addr = parse_modbus_address(args.modbus)
+        except (ModbusServerError, ValueError) as exc:
+            raise UserError(str(exc)) from None
+    bus = _open_bus(args)
+    modbus = None
+    try:
+        try:
+            emulator = DriveEmulator(bus, node_id=node_id, plant=plant, timing=args.timing,
+                                     seed=args.seed, params_file=args.params,
+                                     speed=args.speed)
+        except DeviceConfigError as exc:
+            raise UserError(str(exc)) from None
+        stop = threading.Event()
+        previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            emulator.start()
+            if modbus_addr is not None:
+                from drive_emulator.modbus_server import start_drive_modbus_server
+                try:
+                    modbus = start_drive_modbus_server(emulator, *modbus_addr)
+                except (OSError, RuntimeError) as exc:
+                    emulator.stop()
+                    raise UserError(f"--modbus {args.modbus!r}: cannot serve there ({exc})") \
+                        from None
+            print(f"servotune emulate: node {node_id} on {args.interface}:{args.channel}, "
+                  f"timing {args.timing}"
+                  + (f" x{args.speed:g}" if args.timing == "realtime" and args.speed != 1 else "")
+                  + f", seed {args.seed}"
+                  + (f", params {args.params}" if args.params else "")
+                  + (f", Modbus TCP {modbus.host}:{modbus.port} unit {node_id}" if modbus else "")
+                  + " (Ctrl-C to stop)", flush=True)
+            while not stop.wait(0.2):
+                if not emulator.running:
+                    break
+            if modbus is not None:
+                modbus.stop()
+            emulator.stop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    finally:
+        bus.shutdown()
+    if not stop.is_set():
+        raise JobError("the device loop ended unexpectedly")
+    return 0

@@ -1,0 +1,129 @@
+"""`servotune export`: the drive's 100 ms log as CSV, Parquet or JSON lines (and a plot).
+
+SOURCE is one of
+- a session folder (its log.csv),
+- a CAN trace file python-can reads (.log candump, .asc, .blf, .trc, .csv): the log is recovered
+  from the SDO uploads of the log buffer (0x2F10:02) recorded in it,
+- ``live``: upload the drive's whole log buffer now over --interface/--channel/--node-id.
+The output goes to a temporary file that is renamed at the end: an interrupted export never
+leaves half a file.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tools.commands.busargs import add_bus_arguments, describe, open_bus
+from tools.errors import JobError, UserError
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    import numpy as np
+
+# tools.logs.table.FORMATS and tools.logs.trace.TRACE_SUFFIXES, written out so that registering this
+# parser (every servotune start) does not import numpy, the trace readers and the emulator's
+# log format. tests/vcan/test_cli_start.py checks that they agree.
+FORMATS = ("csv", "parquet", "jsonl")
+TRACE_SUFFIXES = (".log", ".asc", ".trc", ".csv", ".blf")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export the drive's 100 ms log (from a session, a CAN trace, or live)",
+        description=(
+            "Export the drive log with columns seq, t_s, cmd_vel_mm_s, act_vel_mm_s, cmd_pos_mm, "
+            "act_pos_mm, cmd_trq_pct, act_trq_pct, following_error_mm. SOURCE is a session "
+            "folder, a CAN trace (" + ", ".join(TRACE_SUFFIXES) + ") or 'live'."),
+    )
+    p.add_argument("source", help="session folder, trace file, or 'live'")
+    p.add_argument("-o", "--output", type=Path,
+                   help="output file (default: <source name>.<format> in the current folder)")
+    p.add_argument("--format", choices=FORMATS, help="output format (default: from -o's suffix, "
+                   "else csv)")
+    p.add_argument("--plot", type=Path, help="also write velocity against position as a PNG")
+    add_bus_arguments(p, node_id_default=None)
+    p.set_defaults(func=run)
+
+
+def _columns_from_source(args) -> tuple[dict[str, np.ndarray], str]:
+    from tools.logs.table import LogTableError, read_csv, records_to_columns
+    from tools.logs.trace import TraceError, log_from_trace
+
+    src = args.source
+    if src == "live":
+        return _live(args), "live"
+    path = Path(src)
+    if path.is_dir():
+        log = path / "log.csv"
+        if not log.is_file():
+            raise UserError(f"{path}: not a session folder (no log.csv in it)")
+        try:
+            return read_csv(log), path.name
+        except LogTableError as exc:
+            raise UserError(str(exc)) from None
+    if not path.exists():
+        raise UserError(f"{path}: no such file or folder")
+    try:
+        records = log_from_trace(path, args.node_id)
+    except TraceError as exc:
+        raise UserError(str(exc)) from None
+    return records_to_columns(records), path.stem
+
+
+def _live(args) -> dict[str, np.ndarray]:
+    import numpy as np
+
+    from tools.links.base import LinkError
+    from tools.links.canopen import CanopenLink
+    from tools.logs.table import records_to_columns
+    from tools.profiles.profile import DriveProfile
+
+    node = args.node_id or 1
+    bus = open_bus(args)
+    link = CanopenLink(bus, node, DriveProfile.default(), interface_desc=describe(args))
+    try:
+        try:
+            link.identify()
+        except LinkError:
+            raise JobError(f"no answer from node {node} on {describe(args)}") from None
+        oldest, newest = link.log_bounds()
+        chunks = []
+        seq = oldest
+        print(f"uploading records {oldest}..{newest} ...", file=sys.stderr)
+        while seq <= newest:
+            try:
+                recs = link.read_log(seq, newest - seq + 1)
+            except LinkError as exc:
+                raise JobError(str(exc)) from None
+            if len(recs) == 0:
+                break
+            chunks.append(recs)
+            seq = int(recs["seq"][-1]) + 1
+        if not chunks:
+            raise JobError(f"the drive's log is empty ({link.description})")
+        return records_to_columns(np.concatenate(chunks))
+    finally:
+        link.close()
+        bus.shutdown()
+
+
+def run(args) -> int:
+    from tools.logs.table import LogTableError, write_table
+
+    cols, stem = _columns_from_source(args)
+    fmt = args.format
+    if fmt is None:
+        suffix = args.output.suffix.lower().lstrip(".") if args.output else ""
+        fmt = suffix if suffix in FORMATS else "csv"
+    out = args.output or Path(f"{stem}.{fmt}")
+    try:
+        write_table(out, cols, fmt)
+    except LogTableError as exc:
+        raise UserError(str(exc)) from None
+    if args.plot:
+        from tools.session.plots import plot_velocity_vs_position
+        plot_velocity_vs_position(args.plot, cols, None, stem)
+    print(f"wrote {len(cols['seq'])} records to {out}", file=sys.stderr)
+    return 0

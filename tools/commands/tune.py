@@ -1,0 +1,163 @@
+"""`servotune tune`: tune a CANopen drive (emulated or real) through its test-run program."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tools.commands.busargs import add_bus_arguments, describe, open_bus
+from tools.errors import JobError, UserError
+
+if TYPE_CHECKING:          # annotations only; imported where used
+    from tools.profiles.profile import DriveProfile
+    from tools.session.loop import SessionOptions
+
+# tools.session.runner.TRACE_FORMATS, written out so that registering this parser (every servotune
+# start) does not import the session, the report and matplotlib.
+# tests/vcan/test_cli_start.py checks that the two agree.
+TRACE_FORMATS = ("blf", "log")
+
+
+def add_session_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("tuning session")
+    g.add_argument("--max-windows", type=int, default=12,
+                   help="stop after this many evaluated windows (default: %(default)s)")
+    g.add_argument("--window", type=int, default=1000,
+                   help="samples per window, 100 ms each (default: %(default)s = 100 s)")
+    g.add_argument("--strategy", choices=("table", "proportional"),
+                   help="gain strategy: stiffness table or proportional factors "
+                        "(default: the tuner's default, see README)")
+    g.add_argument("--keep-best", action="store_true",
+                   help="on Ctrl-C keep the best set measured so far instead of rolling back")
+    g.add_argument("--out", type=Path, help="session folder (default: servotune_out/<timestamp>)")
+    g.add_argument("--json", action="store_true",
+                   help="print one JSON document on stdout and nothing else there")
+    g.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    g.add_argument("--profile", type=Path,
+                   help="drive profile TOML mapping the tuner's parameters to the drive's objects "
+                        "(default: the emulated drive's)")
+    g.add_argument("--trace-format", choices=TRACE_FORMATS, default="blf",
+                   help="CAN trace file format: blf or candump log (default: %(default)s)")
+    g.add_argument("--tuner", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override one tuner configuration field (repeatable), e.g. "
+                        "--tuner zcr_deadband=3.0; see README 'Tuner configuration'")
+    g.add_argument("--poll", type=float, default=5.0,
+                   help="drive time between log reads [s] (default: %(default)s)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "tune",
+        help="tune a CANopen servo drive (snapshot, tune, validate, report)",
+        description=(
+            "Tune a CiA 402 drive over CANopen with the heuristic data-driven tuner: snapshot its "
+            "parameters, run a test-run program, read the 100 ms log, apply each new set "
+            "transactionally, validate the final set and write a session folder "
+            "(params_before.json, params_after.json, decisions.jsonl, log.csv, trace, report.md, "
+            "plots). Ctrl-C rolls the drive back to the starting set."),
+    )
+    add_bus_arguments(p)
+    p.add_argument("--program", choices=("constant", "variable"), default="constant",
+                   help="test-run program: constant 400 mm/s, or variable 400/600 mm/s "
+                        "(default: %(default)s)")
+    g = p.add_argument_group("transport")
+    g.add_argument("--transport", choices=("canopen", "modbus"), default="canopen",
+                   help="how to reach the drive (default: %(default)s)")
+    g.add_argument("--host", default="127.0.0.1",
+                   help="Modbus TCP host of the drive (default: %(default)s)")
+    g.add_argument("--port", type=int, default=5020,
+                   help="Modbus TCP port (default: %(default)s)")
+    g.add_argument("--unit", type=int, default=None,
+                   help="Modbus unit id (default: the --node-id)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the drive runs in lockstep with SYNC (an emulator started with "
+                        "--timing sync): the session sends the SYNC frames that advance its time")
+    add_session_arguments(p)
+    p.set_defaults(func=run, defer_interrupt=True)
+
+
+def load_profile(path: Path | None) -> DriveProfile:
+    from tools.profiles.profile import DriveProfile, ProfileError
+
+    try:
+        return DriveProfile.load(path) if path else DriveProfile.default()
+    except ProfileError as exc:
+        raise UserError(str(exc)) from None
+
+
+def options_from_args(args, name: str, program: str) -> SessionOptions:
+    from tools.session.loop import SessionOptions
+
+    if args.window < 50:
+        raise UserError(f"--window must be at least 50 samples (got {args.window})")
+    if args.max_windows < 1:
+        raise UserError(f"--max-windows must be at least 1 (got {args.max_windows})")
+    if not args.poll > 0:
+        raise UserError(f"--poll must be > 0 s (got {args.poll})")
+    return SessionOptions(name=name, program=program, max_windows=args.max_windows,
+                          window=args.window, strategy=args.strategy, keep_best=args.keep_best,
+                          poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
+
+
+def parse_tuner_overrides(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings -> TunerConfig overrides, typed like the field's default."""
+    import dataclasses
+
+    from firmware_py.config import TunerConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(TunerConfig)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in defaults or name == "limits":
+            known = ", ".join(n for n in defaults if n != "limits")
+            raise UserError(f"--tuner {item!r}: expected FIELD=VALUE with FIELD one of {known}")
+        kind = type(defaults[name]) if defaults[name] is not None else int
+        try:
+            out[name] = text.strip() if kind is str else kind(text)
+        except ValueError:
+            raise UserError(f"--tuner {item!r}: {text!r} is not a {kind.__name__}") from None
+    return out
+
+
+def run(args) -> int:
+    from tools.links.base import LinkError
+    from tools.session.runner import default_out_dir, run_canopen_session
+    from tools.session.loop import SessionError
+
+    profile = load_profile(args.profile)
+    options = options_from_args(args, args.program, args.program)
+    out = args.out or default_out_dir("tune")
+    if args.transport == "modbus":
+        from tools.session.runner import run_modbus_session
+
+        if args.lockstep:
+            raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
+                            "in realtime timing")
+        unit = args.unit if args.unit is not None else args.node_id
+        try:
+            result = run_modbus_session(args.host, args.port, unit, profile, options, out,
+                                        quiet=args.quiet)
+        except (LinkError, SessionError) as exc:
+            raise JobError(str(exc)) from None
+    else:
+        bus = open_bus(args, receive_own_messages=True)
+        try:
+            result = run_canopen_session(
+                bus, args.node_id, profile, options, out, interface_desc=describe(args),
+                lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet)
+        except (LinkError, SessionError) as exc:
+            raise JobError(str(exc)) from None
+        finally:
+            bus.shutdown()
+    if args.json:
+        print(json.dumps({"scenarios": [result]}, indent=2))
+    elif not args.quiet:
+        from tools.session.report import summary_lines
+        print("\n".join(summary_lines(result)))
+        print(f"\nsession folder: {out}")
+    return 1 if result.get("status") in ("drive_fault", "tuner_error") else 0

@@ -1,0 +1,172 @@
+"""The session's way to a drive: one small interface, one implementation per transport.
+
+``DriveLink`` is everything a tuning session needs from a drive: identity, parameters by logical
+name (raw values; the profile converts), transactional apply, the 100 ms log by sequence number,
+the CiA 402 enable sequence and the test-run programs, and the advance of time. The session code
+is written once against it; ``CanopenLink`` implements it over CANopen SDO (issue 5), and a Modbus
+implementation can follow without a second copy of the session.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from tools.errors import ToolsError
+from tools.profiles.profile import DriveProfile, ParamMap
+
+
+# CiA 402 statusword decoding (mask, value), reference file.
+_SW_STATES = (
+    (0x4F, 0x00, "NOT READY TO SWITCH ON"),
+    (0x4F, 0x40, "SWITCH ON DISABLED"),
+    (0x6F, 0x21, "READY TO SWITCH ON"),
+    (0x6F, 0x23, "SWITCHED ON"),
+    (0x6F, 0x27, "OPERATION ENABLED"),
+    (0x6F, 0x07, "QUICK STOP ACTIVE"),
+    (0x4F, 0x0F, "FAULT REACTION ACTIVE"),
+    (0x4F, 0x08, "FAULT"),
+)
+FAULT_STATES = ("FAULT", "FAULT REACTION ACTIVE")
+
+
+def state_name(statusword: int) -> str:
+    """The CiA 402 state a statusword shows."""
+    for mask, value, name in _SW_STATES:
+        if statusword & mask == value:
+            return name
+    return f"UNKNOWN (0x{statusword:04X})"
+
+
+class LinkError(ToolsError):
+    """The drive could not be reached or refused something; the message names node and interface."""
+
+
+class DriveLost(LinkError):
+    """The drive stopped answering (heartbeat lost or SDO timeouts)."""
+
+
+class LogOverrun(LinkError):
+    """The drive overwrote log records before they were read (a reader slower than the log)."""
+
+
+class ApplyError(LinkError):
+    """A parameter set could not be applied (refused write, read-back mismatch)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Identity:
+    vendor_id: int
+    product_code: int
+    revision: int
+    serial: int
+    device_name: str
+
+
+class DriveLink(abc.ABC):
+    """Interface; see the module docstring. Raw values are integers in the drive's own units."""
+
+    description: str = "drive"
+
+    @abc.abstractmethod
+    def identify(self) -> Identity:
+        ...
+
+    @abc.abstractmethod
+    def read_raw(self, pm: ParamMap) -> int:
+        ...
+
+    @abc.abstractmethod
+    def apply_raw(self, values: dict[str, int]) -> int:
+        """Stage, write, commit and read back a set; return the drive's new parameter-set counter."""
+        ...
+
+    @abc.abstractmethod
+    def param_set_counter(self) -> int:
+        ...
+
+    @abc.abstractmethod
+    def log_bounds(self) -> tuple[int, int]:
+        """(oldest, newest) sequence numbers in the drive's log; newest < oldest when empty."""
+        ...
+
+    @abc.abstractmethod
+    def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
+        """Records from ``from_seq`` on: at most ``max_count`` requested, but a transport whose
+        one transfer carries more (a drive that logged on meanwhile) returns them all."""
+        ...
+
+    @abc.abstractmethod
+    def write_controlword(self, value: int) -> None:
+        """Write the CiA 402 controlword (0x6040)."""
+        ...
+
+    def prepare_enable(self) -> None:
+        """Transport-specific step before the CiA 402 walk (CANopen: NMT start)."""
+
+    def wait_state(self, wanted: str, timeout_s: float = 2.0) -> None:
+        """Poll the statusword until the drive shows ``wanted`` (drive time advances)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            sw = self.statusword()
+            if state_name(sw) == wanted:
+                return
+            if time.monotonic() > deadline:
+                raise LinkError(
+                    f"{self.description} did not reach {wanted} (statusword 0x{sw:04X}, "
+                    f"{state_name(sw)})")
+            self.advance(0.01)
+
+    def enable(self) -> None:
+        """Walk the CiA 402 state machine to OPERATION ENABLED (fault reset first if needed)."""
+        self.prepare_enable()
+        if state_name(self.statusword()) in FAULT_STATES:
+            self.fault_reset()
+        self.write_controlword(0x0006)        # shutdown
+        self.wait_state("READY TO SWITCH ON")
+        self.write_controlword(0x0007)        # switch on
+        self.wait_state("SWITCHED ON")
+        self.write_controlword(0x000F)        # enable operation
+        self.wait_state("OPERATION ENABLED")
+
+    def disable(self) -> None:
+        self.write_controlword(0x0006)        # shutdown: power stage off
+
+    def fault_reset(self) -> None:
+        """Rising edge of controlword bit 7."""
+        for cw in (0x0000, 0x0080, 0x0000):
+            self.write_controlword(cw)
+
+    def program_number(self, program: str) -> int:
+        """The profile's test-run program number for a name; LinkError when unknown."""
+        programs = self.profile.test_run["programs"]
+        if program not in programs:
+            raise LinkError(
+                f"the drive profile names no test-run program {program!r} "
+                f"(known: {', '.join(programs)})")
+        return int(programs[program])
+
+    @abc.abstractmethod
+    def start_program(self, program: str) -> None:
+        ...
+
+    @abc.abstractmethod
+    def statusword(self) -> int:
+        ...
+
+    @abc.abstractmethod
+    def advance(self, seconds: float) -> None:
+        """Let ``seconds`` of drive time pass (SYNC frames for a lockstep drive, else sleep)."""
+        ...
+
+    @abc.abstractmethod
+    def check_alive(self) -> None:
+        """Raise DriveLost when the drive's heartbeat has stopped."""
+        ...
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        ...

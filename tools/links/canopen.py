@@ -1,0 +1,294 @@
+"""DriveLink over CANopen: SDO for parameters and the log, NMT/heartbeat for liveness, SYNC for time.
+
+The master (this session) produces its own heartbeat and sets the drive's heartbeat consumer
+(0x1016), so the drive stops safely if the tuner dies; it watches the drive's heartbeat (0x1017)
+and raises DriveLost naming node and interface when it stops.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import numpy as np
+
+from drive_emulator.log import decode_records
+from protocol.canbus import CanPort
+from protocol.cobid import heartbeat_cobid, nmt_cobid, sync_cobid
+from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
+from protocol.od import DataType
+from protocol.sdo import SdoClient
+from tools import interrupt
+from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
+from tools.profiles.profile import DriveProfile, ParamMap
+
+def _seq(raw: int) -> int:
+    return -1 if raw == 0xFFFF_FFFF else int(raw)
+
+
+_DT = {
+    "UNSIGNED8": DataType.UNSIGNED8, "UNSIGNED16": DataType.UNSIGNED16,
+    "UNSIGNED32": DataType.UNSIGNED32, "INTEGER8": DataType.INTEGER8,
+    "INTEGER16": DataType.INTEGER16, "INTEGER32": DataType.INTEGER32,
+}
+
+
+class CanopenLink(DriveLink):
+    """A CiA 402 drive reached over CANopen through one python-can bus."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node_id: int,
+        profile: DriveProfile,
+        *,
+        interface_desc: str = "",
+        master_node_id: int = 127,
+        sdo_timeout_s: float = 0.5,
+        sdo_retries: int = 2,
+        heartbeat_ms: int = 100,
+        drive_heartbeat_ms: int = 100,
+        consumer_timeout_ms: int = 1000,
+        drive_consumer_ms: int = 1000,
+        lockstep: bool = False,
+        block_upload: bool = True,
+        trace: can.Listener | None = None,
+    ) -> None:
+        self.node_id = node_id
+        self.profile = profile
+        self.description = f"node {node_id} on {interface_desc or 'the CAN bus'}"
+        self._bus = bus
+        self._port = CanPort(bus)
+        self._trace = trace
+        if trace is not None:
+            self._unsub_trace = self._port.subscribe(None, self._record)
+        self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries)
+        self._master_id = master_node_id
+        self._hb_period = heartbeat_ms / 1000.0
+        self._drive_hb_ms = drive_heartbeat_ms
+        self._consumer_timeout_s = consumer_timeout_ms / 1000.0
+        self._drive_consumer_ms = drive_consumer_ms
+        self._lockstep = lockstep
+        self._block = block_upload
+        self._cycle_s = 0.01
+        self._last_drive_hb: float | None = None
+        self._drive_state: int | None = None
+        self._hb_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
+        self._unsub_hb = self._port.subscribe(heartbeat_cobid(node_id), self._on_heartbeat)
+        self._closed = False
+
+    # -- frames -----------------------------------------------------------------------------
+    def _record(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self._trace.on_message_received(
+            can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
+                        timestamp=timestamp or time.time()))
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        self._port.send(can_id, data)
+
+    def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if len(data) >= 1:
+            with self._hb_lock:
+                self._last_drive_hb = time.monotonic()
+                self._drive_state = data[0] & 0x7F
+
+    def _heartbeat_loop(self) -> None:
+        cobid = heartbeat_cobid(self._master_id)
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self._send(cobid, bytes([0x05]))  # master is OPERATIONAL
+            except (can.CanError, ProtocolError, OSError):
+                pass  # a send failure shows up as the drive's heartbeat loss
+            next_t += self._hb_period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    # -- SDO helpers ------------------------------------------------------------------------
+    def _read(self, index: int, sub: int, dt: DataType):
+        try:
+            return self._sdo.read(index, sub, dt)
+        except SdoTimeoutError:
+            raise DriveLost(
+                f"no answer from {self.description} (SDO upload 0x{index:04X}:{sub:02X} timed out)"
+            ) from None
+
+    def _write(self, index: int, sub: int, value, dt: DataType) -> None:
+        try:
+            self._sdo.write(index, sub, value, dt)
+        except SdoTimeoutError:
+            raise DriveLost(
+                f"no answer from {self.description} (SDO download 0x{index:04X}:{sub:02X} timed out)"
+            ) from None
+
+    # -- any object (identification, the drive's scope) -----------------------------------
+    def read_object(self, index: int, sub: int, dt: DataType):
+        """SDO read of one object; DriveLost on timeout, SdoAbortError when the drive refuses."""
+        return self._read(index, sub, dt)
+
+    def write_object(self, index: int, sub: int, value, dt: DataType) -> None:
+        """SDO write of one object; DriveLost on timeout, SdoAbortError when the drive refuses."""
+        self._write(index, sub, value, dt)
+
+    def upload_domain(self, index: int, sub: int) -> bytes:
+        """Upload a DOMAIN (block upload unless the link was made with block_upload=False)."""
+        try:
+            return (self._sdo.upload_block(index, sub) if self._block
+                    else self._sdo.upload(index, sub))
+        except SdoTimeoutError:
+            raise DriveLost(f"no answer from {self.description} (upload of 0x{index:04X}:"
+                            f"{sub:02X} timed out)") from None
+
+    @property
+    def lockstep(self) -> bool:
+        """True when drive time advances only by this link's SYNC frames (sync timing)."""
+        return self._lockstep
+
+    # -- connection -------------------------------------------------------------------------
+    def connect(self) -> Identity:
+        """Find the drive, read its identity, set up both heartbeats. Raises LinkError."""
+        try:
+            ident = self.identify()
+        except DriveLost:
+            raise LinkError(
+                f"no answer from {self.description}: check the node id, the interface and "
+                f"channel, the bitrate and the wiring (SDO upload of 0x1018 timed out)") from None
+        if self._lockstep:
+            period_us = self._read(0x1006, 0, DataType.UNSIGNED32)
+            self._cycle_s = max(period_us, 1) / 1e6
+        self._write(0x1017, 0, self._drive_hb_ms, DataType.UNSIGNED16)
+        self._hb_thread = threading.Thread(target=self._heartbeat_loop, name="master-heartbeat",
+                                           daemon=True)
+        self._hb_thread.start()
+        consumer = (self._master_id << 16) | self._drive_consumer_ms
+        self._write(0x1016, 1, consumer, DataType.UNSIGNED32)
+        with self._hb_lock:
+            self._last_drive_hb = time.monotonic()
+        return ident
+
+    def identify(self) -> Identity:
+        vendor = self._read(0x1018, 1, DataType.UNSIGNED32)
+        product = self._read(0x1018, 2, DataType.UNSIGNED32)
+        revision = self._read(0x1018, 3, DataType.UNSIGNED32)
+        serial = self._read(0x1018, 4, DataType.UNSIGNED32)
+        try:
+            name = self._sdo.upload(0x1008, 0).decode("ascii", "replace")
+        except (SdoAbortError, SdoTimeoutError):
+            name = ""
+        return Identity(vendor, product, revision, serial, name)
+
+    def check_alive(self) -> None:
+        with self._hb_lock:
+            last = self._last_drive_hb
+        if last is not None and time.monotonic() - last > self._consumer_timeout_s:
+            raise DriveLost(
+                f"lost {self.description}: no heartbeat for {self._consumer_timeout_s:.1f} s")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            # Switch the drive's consumer off before our heartbeat stops: a clean end is no fault.
+            self._sdo.write(0x1016, 1, 0, DataType.UNSIGNED32)
+        except (ProtocolError, can.CanError, OSError):
+            pass
+        self._stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=2.0)
+        self._port.close()
+
+    # -- parameters -------------------------------------------------------------------------
+    def read_raw(self, pm: ParamMap) -> int:
+        return int(self._read(pm.index, pm.subindex, _DT[pm.type]))
+
+    def param_set_counter(self) -> int:
+        st = self.profile.staging
+        return int(self._read(st["index"], st["counter_subindex"], DataType.UNSIGNED16))
+
+    def apply_raw(self, values: dict[str, int]) -> int:
+        st = self.profile.staging
+        idx = st["index"]
+        params = self.profile.params
+        try:
+            self._write(idx, st["stage_subindex"], 1, DataType.UNSIGNED8)
+            for name, raw in values.items():
+                pm = params[name]
+                self._write(pm.index, pm.subindex, raw, _DT[pm.type])
+            self._write(idx, st["commit_subindex"], 1, DataType.UNSIGNED8)
+            self._write(idx, st["stage_subindex"], 0, DataType.UNSIGNED8)
+        except SdoAbortError as exc:
+            try:
+                self._write(idx, st["discard_subindex"], 1, DataType.UNSIGNED8)
+                self._write(idx, st["stage_subindex"], 0, DataType.UNSIGNED8)
+            except (ProtocolError, LinkError):
+                pass
+            raise ApplyError(
+                f"{self.description} refused a parameter write: 0x{exc.index:04X}:"
+                f"{exc.subindex:02X} abort 0x{exc.code:08X} ({exc.meaning})") from None
+        for name, raw in values.items():
+            got = self.read_raw(params[name])
+            if got != raw:
+                raise ApplyError(
+                    f"{self.description}: read-back of {name} gave {got}, wrote {raw}")
+        return self.param_set_counter()
+
+    # -- log --------------------------------------------------------------------------------
+    def set_log_chunk(self, count: int) -> None:
+        lg = self.profile.log
+        self._write(lg["index"], lg["max_per_read_subindex"], count, DataType.UNSIGNED16)
+
+    def log_bounds(self) -> tuple[int, int]:
+        lg = self.profile.log
+        oldest = self._read(lg["index"], lg["oldest_subindex"], DataType.UNSIGNED32)
+        newest = self._read(lg["index"], lg["newest_subindex"], DataType.UNSIGNED32)
+        # An empty log reports 0xFFFFFFFF (-1 as UNSIGNED32) for both.
+        return _seq(oldest), _seq(newest)
+
+    def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
+        lg = self.profile.log
+        try:
+            self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
+            data = (self._sdo.upload_block(lg["index"], lg["records_subindex"]) if self._block
+                    else self._sdo.upload(lg["index"], lg["records_subindex"]))
+        except SdoTimeoutError:
+            raise DriveLost(f"no answer from {self.description} (log upload timed out)") from None
+        except SdoAbortError as exc:
+            if exc.code in (0x08000020, 0x06090032):  # overwritten before it was read
+                raise LogOverrun(f"{self.description}: log record {from_seq} was overwritten "
+                                 f"before it was read ({exc.meaning})") from None
+            raise LinkError(f"{self.description} refused the log read: abort "
+                            f"0x{exc.code:08X} ({exc.meaning})") from None
+        # Every record of the upload is returned, also beyond max_count: a drive that logged
+        # more since the caller read the newest seq sends them, and dropping them would lose them.
+        return decode_records(data)
+
+    # -- CiA 402 ----------------------------------------------------------------------------
+    def statusword(self) -> int:
+        return int(self._read(0x6041, 0, DataType.UNSIGNED16))
+
+    def write_controlword(self, value: int) -> None:
+        self._write(0x6040, 0, value, DataType.UNSIGNED16)
+
+    def prepare_enable(self) -> None:
+        self._send(nmt_cobid(), bytes([0x01, self.node_id]))  # NMT start: OPERATIONAL
+
+    def start_program(self, program: str) -> None:
+        tr = self.profile.test_run
+        self._write(tr["index"], tr["program_subindex"], self.program_number(program),
+                    DataType.UNSIGNED8)
+        self._write(0x6060, 0, int(tr["mode_of_operation"]), DataType.INTEGER8)
+
+    # -- time -------------------------------------------------------------------------------
+    def advance(self, seconds: float) -> None:
+        interrupt.check()
+        if self._lockstep:
+            n = max(1, int(round(seconds / self._cycle_s)))
+            cobid = sync_cobid()
+            for _ in range(n):
+                self._send(cobid, b"")
+        else:
+            interrupt.sleep(seconds)
+        self.check_alive()

@@ -1,0 +1,1 @@
+"""The cyclic master: SYNC-driven streaming of set-points to drives over CANopen."""

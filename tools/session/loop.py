@@ -1,0 +1,495 @@
+"""The tuning session: the tuner of firmware_py tuning one drive through a DriveLink.
+
+This is the only place that wires a drive and the tuner together (with tools.link_* for the bus
+and the CLI commands for files and terminals). The steps, in order:
+
+1. snapshot every tuning parameter (the rollback point) to ``params_before.json`` first;
+2. start the chosen test-run program and enable the drive (CiA 402);
+3. read the drive's 100 ms log losslessly by sequence number and feed every record taken under
+   the current parameter set to the ``AutoTuner`` cycle; gaps are counted (``lost_records``);
+4. on ``update_ready``, apply the new set transactionally (stage, write, commit, read back);
+   any failure restores the snapshot and stops with a clear error;
+5. the guard: a window clearly worse than the best so far, or a drive fault, sends the drive
+   back to the best set seen and ends the session there;
+6. finish on done / max windows / Ctrl-C (roll back, or keep the best with keep_best), then one
+   validation window on the final set; a final set measured worse than the starting one is
+   never left on the axis: the snapshot is restored.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from drive_emulator.log import LOG_DTYPE
+from firmware_py.autotuner import AutoTuner
+from firmware_py.config import TunerConfig
+from firmware_py.metrics import preprocess, window_metrics
+from firmware_py.params import TunerParams
+from firmware_py.tables import StiffnessTable
+from tools.errors import ToolsError
+from tools.logs.atomic import atomic_write_json, atomic_write_text
+from tools.links.base import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
+from tools.links.base import FAULT_STATES, state_name
+from tools.logs.table import COLUMNS, records_to_columns
+from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+
+
+GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
+VIOLENT_RATIO = 3.0  # while the inertia estimate moves: a window 3x worse than the best ...
+VIOLENT_MARGIN_MM_S = 20.0  # ... and at least 20 mm/s worse is violent
+
+
+class SessionError(ToolsError):
+    """The session stopped on an error; the drive was left on a measured set (see message)."""
+
+
+@dataclass
+class SessionOptions:
+    """What a user chooses for one session (units in the names)."""
+
+    name: str = "constant"
+    program: str = "constant"
+    max_windows: int = 12
+    window: int = 1000
+    hop: int | None = None
+    strategy: str | None = None
+    keep_best: bool = False
+    guard_ratio: float = 1.25  # a window this much worse (score) than the best ends the session
+    poll_s: float = 5.0  # drive time between log reads [s]
+    validate: bool = True
+    tuner_overrides: dict = field(default_factory=dict)
+
+
+def score(m) -> float:
+    """One number per window, lower is better: MAE_vel [mm/s], the paper's result metric.
+
+    (MAE_pos is reported but not scored: with velocity feed-forward below 100 % it is mostly the
+    steady following error v (1 - vff) / Kp, a lag rather than a fault of the tuning.)
+    """
+    return float(m.mae_vel)
+
+
+def vel_band(cols: dict[str, np.ndarray]) -> float:
+    """Velocity band around the plateaus [mm/s]: max |ActVel - CmdVel| where CmdVel is steady.
+
+    A sample is on a plateau when the commanded velocity is nonzero and equal (within 0.5 mm/s)
+    to both neighbours. This is the paper's "band of approximately +/- 5 units" around 400 mm/s.
+    """
+    cmd = cols["cmd_vel_mm_s"]
+    act = cols["act_vel_mm_s"]
+    if len(cmd) < 3:
+        return float("nan")
+    steady = np.zeros(len(cmd), dtype=bool)
+    steady[1:-1] = (np.abs(cmd[1:-1]) > 5.0) & (np.abs(cmd[1:-1] - cmd[:-2]) < 0.5) & (
+        np.abs(cmd[1:-1] - cmd[2:]) < 0.5)
+    if not steady.any():
+        return float("nan")
+    return float(np.max(np.abs(act[steady] - cmd[steady])))
+
+
+def summarize(cols: dict[str, np.ndarray], config: TunerConfig) -> dict:
+    """The before/after figures of one window: mae_vel, mae_pos, zcr, vel_band, and more."""
+    sig = [preprocess(np.asarray(cols[c], dtype=np.float64), config) for c in (
+        "cmd_vel_mm_s", "act_vel_mm_s", "cmd_pos_mm", "act_pos_mm", "cmd_trq_pct", "act_trq_pct")]
+    m = window_metrics(*sig, config.dt_s, config)
+    return {
+        "mae_vel": float(m.mae_vel),
+        "mae_pos": float(m.mae_pos),
+        "zcr": float(m.zcr),
+        "vel_band": vel_band(cols),
+        "torque_factor": None if not np.isfinite(m.torque_factor) else float(m.torque_factor),
+        "sigma_trq": float(m.sigma_trq),
+        "samples": int(len(cols["seq"])),
+    }
+
+
+def _metrics_dict(m) -> dict:
+    out = {}
+    for name in ("mae_vel", "mae_pos", "torque_factor", "high_count", "zcr", "sigma_trq",
+                 "sigma_vel", "max_abs_acc", "asymmetry"):
+        v = getattr(m, name, None)
+        if v is None:
+            continue
+        v = float(v)
+        out[name] = v if np.isfinite(v) else None
+    return out
+
+
+class TuningSession:
+    """One tuning session on one drive; ``run()`` returns the scenario's JSON record."""
+
+    def __init__(
+        self,
+        link: DriveLink,
+        profile: DriveProfile,
+        options: SessionOptions,
+        out_dir: str | Path,
+        *,
+        progress: Callable[[str], None] | None = None,
+        table: StiffnessTable | None = None,
+    ) -> None:
+        self.link = link
+        self.profile = profile
+        self.opt = options
+        self.out = Path(out_dir)
+        self.progress = progress or (lambda line: None)
+        self.table = table or StiffnessTable.load_default()
+        overrides = dict(profile.tuner)
+        overrides.update(options.tuner_overrides)
+        overrides["window_n"] = options.window
+        if options.hop is not None:
+            overrides["hop"] = options.hop
+        if options.strategy is not None:
+            overrides["strategy"] = options.strategy
+        overrides.setdefault("max_windows", options.max_windows)
+        try:
+            self.config = TunerConfig(**overrides)
+        except (TypeError, ValueError) as exc:
+            raise SessionError(f"bad tuner configuration: {exc}") from None
+        self.settle_tol = float(getattr(self.config, "inertia_settle_tol", 0.0) or 0.05)
+        self.lost_records = 0
+        self.discarded_records = 0
+        self.inertia_estimate: float | None = None  # the tuner's last estimate [%]
+        self.windows: list[dict] = []
+        self._counter = 0
+        self._next_seq = 0
+        self._log_fh = None
+        self._log_writer = None
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _eng(self, raw: dict[str, int]) -> dict[str, float]:
+        out = {}
+        for name in LOGICAL_PARAMS:
+            pm = self.profile.params[name]
+            v = pm.to_eng(raw[name])
+            out[name] = int(v) if name == "stiffness" else round(v, 6)
+        return out
+
+    def _raw_from_tuner(self, p: TunerParams) -> dict[str, int]:
+        return {name: self.profile.params[name].to_raw(float(getattr(p, name)))
+                for name in LOGICAL_PARAMS}
+
+    def _apply(self, raw: dict[str, int]) -> None:
+        self._counter = self.link.apply_raw(raw)
+        self.current_raw = dict(raw)
+
+    def _restore(self, raw: dict[str, int], why: str) -> None:
+        """Put a known set back; raises SessionError when even that fails."""
+        try:
+            self._apply(raw)
+        except (LinkError, DriveLost) as exc:
+            raise SessionError(f"{why}; restoring the parameters also failed: {exc}") from None
+
+    # -- log -----------------------------------------------------------------------------------
+    def _open_log(self) -> None:
+        self._log_fh = open(self.out / "log.csv", "w", newline="", encoding="utf-8")
+        self._log_writer = csv.writer(self._log_fh, lineterminator="\n")
+        self._log_writer.writerow(COLUMNS)
+
+    def _write_log(self, cols: dict[str, np.ndarray]) -> None:
+        n = len(cols["seq"])
+        arrays = [cols[c] for c in COLUMNS]
+        for i in range(n):
+            self._log_writer.writerow(
+                [str(int(a[i])) if c == "seq" else repr(float(a[i])) for c, a in zip(COLUMNS, arrays)])
+
+    def _fetch(self) -> np.ndarray:
+        """All records newer than the last one read; counts gaps as lost records.
+
+        A drive that overwrites records before they are read (its log ring is faster than
+        the link) costs those records, counted in ``lost_records``; the session goes on from
+        the oldest record the drive still holds.
+        """
+        chunks = []
+        for _attempt in range(6):
+            try:
+                oldest, newest = self.link.log_bounds()
+                if newest < self._next_seq:
+                    break
+                if self._next_seq < oldest:
+                    self.lost_records += oldest - self._next_seq
+                    self._next_seq = oldest
+                while self._next_seq <= newest:
+                    recs = self.link.read_log(self._next_seq, newest - self._next_seq + 1)
+                    if len(recs) == 0:
+                        break
+                    first = int(recs["seq"][0])
+                    if first > self._next_seq:
+                        self.lost_records += first - self._next_seq
+                    chunks.append(recs)
+                    self._next_seq = int(recs["seq"][-1]) + 1
+                break
+            except LogOverrun:
+                continue  # re-read the bounds: the gap is counted above
+        if not chunks:
+            return np.zeros(0, dtype=LOG_DTYPE)
+        recs = np.concatenate(chunks)
+        self._write_log(records_to_columns(recs))
+        return recs
+
+    def _collect_validation(self, n: int) -> dict[str, np.ndarray]:
+        got = []
+        count = 0
+        while count < n:
+            self.link.advance(self.opt.poll_s)
+            recs = self._fetch()
+            recs = recs[recs["param_set"] == (self._counter & 0xFFFF)]
+            got.append(recs)
+            count += len(recs)
+            self._check_fault()
+        return records_to_columns(np.concatenate(got)[:n])
+
+    def _check_fault(self) -> None:
+        sw = self.link.statusword()
+        if state_name(sw) in FAULT_STATES:
+            raise _DriveFault(sw)
+
+    # -- the session ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        t0 = time.monotonic()
+        self.out.mkdir(parents=True, exist_ok=True)
+        link = self.link
+        start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        atomic_write_json(self.out / "params_before.json", {
+            "drive": link.description, "profile": self.profile.path,
+            "engineering": self._eng(start_raw), "raw": start_raw})
+        self.start_raw = dict(start_raw)
+        self.current_raw = dict(start_raw)
+        self._counter = link.param_set_counter()
+        initial = TunerParams(**self._eng(start_raw))
+        tuner = AutoTuner(self.config, self.table, initial)
+        decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
+        self._open_log()
+        status = "converged"
+        error: str | None = None
+        best = None  # (score, raw, window index)
+        prev_factor = None  # inertia factor of the decision that set up this window
+        before = None
+        before_cols = None
+        window_cols: list[np.ndarray] = []
+        try:
+            link.start_program(self.opt.program)
+            link.enable()
+            _, newest = link.log_bounds()
+            self._next_seq = newest + 1
+            tuner.inp.execute = True
+            tuner.cycle()
+            finished = False
+            while not finished:
+                link.advance(self.opt.poll_s)
+                self._check_fault()
+                recs = self._fetch()
+                for rec in recs:
+                    if int(rec["param_set"]) != (self._counter & 0xFFFF):
+                        self.discarded_records += 1
+                        continue
+                    window_cols.append(rec)
+                    inp = tuner.inp
+                    inp.cmd_vel = float(rec["cmd_vel"])
+                    inp.act_vel = float(rec["act_vel"])
+                    inp.cmd_pos = float(rec["cmd_pos"])
+                    inp.act_pos = float(rec["act_pos"])
+                    inp.cmd_trq = float(rec["cmd_trq"])
+                    inp.act_trq = float(rec["act_trq"])
+                    evaluated = tuner.out.windows_evaluated
+                    tuner.cycle()
+                    out = tuner.out
+                    if out.windows_evaluated != evaluated:
+                        m = tuner.last_metrics()
+                        s = score(m)
+                        wcols = records_to_columns(np.array(window_cols[-self.config.window_n:]))
+                        window_cols = []
+                        if before is None:
+                            before = summarize(wcols, self.config)
+                            before_cols = wcols
+                        entry = self._window_entry(out, m, s)
+                        self.inertia_estimate = float(out.params.inertia_ratio_pct)
+                        if best is None or s < best[0]:
+                            best = (s, dict(self.current_raw), out.windows_evaluated)
+                        # While the tuner still moves its inertia estimate, windows are
+                        # expected to vary (each new setting changes the real loop gain); the
+                        # guard then fires only on a violent window.
+                        settled = (prev_factor is not None
+                                   and abs(prev_factor - 1.0) <= self.settle_tol)
+                        limit = (self.opt.guard_ratio * best[0] + GUARD_MARGIN_MM_S if settled
+                                 else max(VIOLENT_RATIO * best[0], best[0] + VIOLENT_MARGIN_MM_S))
+                        guard = out.windows_evaluated > 1 and s > limit
+                        d = out.decision
+                        prev_factor = float(d.inertia_factor) if d is not None else None
+                        if guard:
+                            entry["guard"] = (
+                                f"window MAE_vel {s:.2f} mm/s > {limit:.2f} mm/s (best "
+                                f"{best[0]:.2f} mm/s, inertia "
+                                f"{'settled' if settled else 'still moving'}): back to the set "
+                                f"of window {best[2]}")
+                            self.progress(self._progress_line(entry))
+                            self.progress("guard: " + entry["guard"])
+                            decisions_fh.write(json.dumps(entry) + "\n")
+                            decisions_fh.flush()
+                            self._restore(best[1], "the guard fired")
+                            status = "guard"
+                            finished = True
+                            break
+                        if out.update_ready:
+                            new_raw = self._raw_from_tuner(out.params)
+                            entry["params_next"] = self._eng(new_raw)
+                            entry["changed"] = {
+                                k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
+                                for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
+                            try:
+                                self._apply(new_raw)
+                            except ApplyError as exc:
+                                decisions_fh.write(json.dumps(entry) + "\n")
+                                self._restore(self.start_raw, str(exc))
+                                raise SessionError(
+                                    f"{exc}; the starting parameters were restored") from None
+                            tuner.inp.applied = True
+                            tuner.cycle()
+                            tuner.inp.applied = False
+                        self.progress(self._progress_line(entry))
+                        decisions_fh.write(json.dumps(entry) + "\n")
+                        decisions_fh.flush()
+                    if out.done:
+                        status = "converged" if out.converged else "max_windows"
+                        finished = True
+                        break
+                    if out.error:
+                        status = "tuner_error"
+                        error = f"the tuner stopped with error {out.error_id.name}"
+                        finished = True
+                        break
+                    if tuner.out.windows_evaluated >= self.opt.max_windows and not out.busy:
+                        finished = True
+                        break
+                if not finished and tuner.out.windows_evaluated >= self.opt.max_windows:
+                    status = "max_windows"
+                    finished = True
+            if status in ("converged", "max_windows") and self.opt.keep_best and best:
+                if best[1] != self.current_raw:
+                    self._restore(best[1], "keeping the best set")
+        except KeyboardInterrupt:
+            target = best[1] if (self.opt.keep_best and best) else self.start_raw
+            what = "the best set" if target is not self.start_raw else "the starting set"
+            self._restore(target, "interrupted")
+            self._finish_files(decisions_fh)
+            link.disable()
+            # What the drive holds now, read back from it (not what we think we wrote).
+            held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+            atomic_write_json(self.out / "params_after.json", {
+                "drive": link.description, "profile": self.profile.path, "interrupted": True,
+                "restored": what, "engineering": self._eng(held), "raw": held})
+            self.progress(f"interrupted: {what} restored on the drive")
+            raise
+        except _DriveFault as exc:
+            status = "drive_fault"
+            error = f"the drive faulted (statusword 0x{exc.statusword:04X})"
+            link.fault_reset()
+            self._restore(best[1] if best else self.start_raw, error)
+            link.enable()
+        except DriveLost:
+            self._finish_files(decisions_fh)
+            raise
+        except BaseException:
+            self._finish_files(decisions_fh)
+            raise
+        # Validation window on the final set.
+        after = None
+        after_cols = None
+        if self.opt.validate and before is not None:
+            self.progress("validation window on the final set ...")
+            after_cols = self._collect_validation(self.config.window_n)
+            after = summarize(after_cols, self.config)
+            if score(_Ns(after)) > score(_Ns(before)) and self.current_raw != self.start_raw:
+                self._restore(self.start_raw, "validation")
+                status = "restored_start"
+                error = (f"the final set measured worse than the starting set "
+                         f"(MAE_vel {after['mae_vel']:.2f} > {before['mae_vel']:.2f} mm/s): "
+                         "the starting set was restored")
+        link.disable()
+        self._finish_files(decisions_fh)
+        params_after = self._eng(self.current_raw)
+        atomic_write_json(self.out / "params_after.json", {
+            "drive": link.description, "profile": self.profile.path,
+            "engineering": params_after, "raw": self.current_raw})
+        result = {
+            "name": self.opt.name,
+            "program": self.opt.program,
+            "windows": len(self.windows),
+            "converged": status == "converged",
+            "status": status,
+            "error": error,
+            "lost_records": int(self.lost_records),
+            "discarded_records": int(self.discarded_records),
+            "before": before,
+            "after": after,
+            "params_before": self._eng(self.start_raw),
+            "params_after": params_after,
+            "inertia_estimate_pct": (None if self.inertia_estimate is None
+                                     else round(self.inertia_estimate, 1)),
+            "true_inertia_ratio_pct": None,
+            "seconds": round(time.monotonic() - t0, 3),
+            "out_dir": str(self.out),
+        }
+        self.before_cols = before_cols
+        self.after_cols = after_cols
+        return result
+
+    def _finish_files(self, decisions_fh) -> None:
+        decisions_fh.close()
+        if self._log_fh is not None:
+            self._log_fh.close()
+            self._log_fh = None
+
+    def _window_entry(self, out, m, s: float) -> dict:
+        d = out.decision
+        entry = {
+            "window": int(out.windows_evaluated),
+            "param_set": int(self._counter),
+            "metrics": _metrics_dict(m),
+            "score": s,
+            "regime": d.regime.name if d is not None else None,
+            "g_factor": float(d.g_factor) if d is not None else None,
+            "i_factor": float(d.i_factor) if d is not None else None,
+            "inertia_factor": float(d.inertia_factor) if d is not None else None,
+            "rules_fired": list(d.rules_fired) if d is not None else [],
+            "why": d.explain() if d is not None else "",
+            "params": self._eng(self.current_raw),
+            "changed": {},
+            "lost_records": int(self.lost_records),
+        }
+        flat = dict(entry["metrics"])
+        flat["inertia_ratio_pct"] = entry["params"]["inertia_ratio_pct"]
+        flat["stiffness"] = entry["params"]["stiffness"]
+        self.windows.append(flat)
+        return entry
+
+    def _progress_line(self, e: dict) -> str:
+        m = e["metrics"]
+        tf = m.get("torque_factor")
+        nxt = e.get("params_next", e["params"])
+        return (f"window {e['window']:>2}: MAE_vel {m['mae_vel']:6.2f} mm/s  MAE_pos "
+                f"{m['mae_pos']:6.2f} mm  ZCR {m['zcr']:.3f}  TF "
+                f"{'  -  ' if tf is None else f'{tf:5.2f}'}  {e['regime']:<11} "
+                f"R {e['params']['stiffness']}->{nxt['stiffness']}  inertia "
+                f"{e['params']['inertia_ratio_pct']:.0f}->{nxt['inertia_ratio_pct']:.0f} %")
+
+
+class _DriveFault(Exception):
+    def __init__(self, statusword: int) -> None:
+        super().__init__(f"drive fault, statusword 0x{statusword:04X}")
+        self.statusword = statusword
+
+
+class _Ns:
+    """Attribute view of a summary dict (for score())."""
+
+    def __init__(self, d: dict) -> None:
+        self.mae_vel = d["mae_vel"]
+        self.mae_pos = d["mae_pos"]
