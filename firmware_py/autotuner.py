@@ -1,4 +1,4 @@
-"""The auto-tuner function block (IEC 61131-3 style; seed 001 sections 2-4).
+"""The auto-tuner function block (IEC 61131-3 style; Karakaya et al. sections 2-4).
 
 ``AutoTuner(config, table, initial_params)`` is stepped once per 100 ms sample by the caller:
 write ``inp``, call ``cycle()``, read ``out``. Memory is fixed at construction; ``cycle()``

@@ -1,6 +1,6 @@
 """The tuner's configuration: every threshold, factor and step of the method.
 
-Defaults are the paper's values (seed 001, Karakaya et al., equation numbers
+Defaults are the paper's values (Karakaya et al., equation numbers
 in the comments). Where the paper gives no number the default is ours and the
 comment says so. Units are in the field names or comments.
 """

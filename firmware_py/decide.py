@@ -1,4 +1,4 @@
-"""The tuner's decision (seed 001, sections 3.2-3.6 and 4.3, eqs. 6-12, 14-18).
+"""The tuner's decision (Karakaya et al., sections 3.2-3.6 and 4.3, eqs. 6-12, 14-18).
 
 ``decide(metrics, params, config, table)`` is the documented, allocating entry point; it
 returns a frozen ``Decision``. The maths lives in ``decide_into``, which writes into a

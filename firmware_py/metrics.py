@@ -1,4 +1,4 @@
-"""Window metrics of the tuner (seed 001, sections 2.2-3.6, eqs. 1-5, 7, 13, 14).
+"""Window metrics of the tuner (Karakaya et al., sections 2.2-3.6, eqs. 1-5, 7, 13, 14).
 
 Two implementations of the same maths:
 

@@ -1,7 +1,7 @@
 """The tuner's logical parameter set and the drive's parameter limits.
 
 All values are in engineering units (see each field). The defaults of
-``TunerParams`` are the paper's Table 2 factory set (seed 001, Karakaya et al.);
+``TunerParams`` are the paper's Table 2 factory set (Karakaya et al.);
 the paper's torque filter "5" is read in 0.1 ms units, i.e. 0.5 ms.
 """
 

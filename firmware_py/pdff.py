@@ -1,4 +1,4 @@
-"""PD + acceleration feed-forward position controller (seed 000, Fig. 3), as a function block.
+"""PD + acceleration feed-forward position controller (Zhao et al. 2015, Fig. 3), as a function block.
 
 The block runs once per SYNC period (``PdffConfig.period_s``) in front of a drive in cyclic
 synchronous velocity mode: it reads the commanded position, velocity and acceleration (the

@@ -137,7 +137,7 @@ def test_default_table_holds_paper_factory_defaults_at_level_10(table):
 def test_default_table_header_names_sources():
     text = resources.files("tables").joinpath("stiffness_400w.csv").read_text()
     header = "\n".join(line for line in text.splitlines() if line.startswith("#"))
-    for source in ("Yaskawa", "Delta", "Panasonic", "seed 001", "Table 2", "eq. 9"):
+    for source in ("Yaskawa", "Delta", "Panasonic", "Karakaya et al.", "Table 2", "eq. 9"):
         assert source in header
 
 

@@ -35,7 +35,7 @@ def register(sub) -> None:
     p.add_argument("--scenario", choices=("constant", "variable", "all", "identify"),
                    default="all",
                    help="constant / variable: tune the 400 W drive with the heuristic tuner "
-                        "(seed 001) on that test-run program; all: both; identify: the seed 000 "
+                        "(Karakaya et al.) on that test-run program; all: both; identify: the Zhao et al. (2015) "
                         "flow on the emulated zhao drive (sweep, fit, Fibonacci tuning, "
                         "comparison with Ziegler-Nichols and the heuristic set over CANopen) "
                         "(default: %(default)s)")
@@ -105,7 +105,7 @@ def with_load(plant: Plant, load_inertia_kgm2: float) -> Plant:
 
 
 def run_identify(args) -> int:
-    """Seed 000 on the embedded zhao drive: identify, optimize, validate (both over CANopen)."""
+    """Zhao et al. (2015) on the embedded zhao drive: identify, optimize, validate (both over CANopen)."""
     from drive_emulator import DriveEmulator
     from protocol.errors import ProtocolError
     from tools.commands.identify import summary_lines
@@ -204,7 +204,7 @@ def run_identify(args) -> int:
     print(f"on the emulated drive with the load mounted ({load * 1e3:.2f}e-3 kg m^2), over "
           "CANopen, CSV at the 1 ms SYNC:")
     print("\n".join(comparison_rows(val["comparison"])))
-    print(reduction_text(val["reduction_vs_zn_pct"]) + " (seed 000: >= 50 % on tracking)")
+    print(reduction_text(val["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
     print(f"\nmodel, gains, comparison and plots: {out}")
     return 0
 

@@ -60,11 +60,11 @@ def datasheet_from_args(args):
 def register(sub) -> None:
     p = sub.add_parser(
         "identify",
-        help="identify the drive's velocity loop by a sine sweep (seed 000)",
+        help="identify the drive's velocity loop by a sine sweep (Zhao et al. 2015)",
         description=(
             "Sweep the drive's velocity loop with its own signal generator (1-50 Hz, log-spaced), "
             "upload each trace (commanded and actual velocity) over SDO block upload, estimate "
-            "amplitude and phase by least squares (seed 000 eqs. 12-15), fit the transfer "
+            "amplitude and phase by least squares (Zhao et al. 2015, eqs. 12-15), fit the transfer "
             "function omega/command = (b1 s + b0)/(s^3 + a2 s^2 + a1 s + a0) and solve the "
             "physical parameters the datasheet leaves open. Writes model.json (input of "
             "`servotune optimize`) and bode.png. The drive must be free to move; it is switched "
@@ -98,7 +98,7 @@ def summary_lines(doc: dict) -> list[str]:
         f"  den: [{den}]",
         f"  fit: worst amplitude error {f['max_amp_err_db']:.3f} dB, worst phase error "
         f"{f['max_phase_err_deg']:.2f} deg over {doc['sweep']['frequencies']} frequencies "
-        "(seed 000: < 0.5 dB, < 6 deg)",
+        "(Zhao et al. 2015: < 0.5 dB, < 6 deg)",
         "  parameter groups:",
     ]
     for k, v in doc["groups"].items():

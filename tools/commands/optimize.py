@@ -1,4 +1,4 @@
-"""`servotune optimize`: model-based PD + acceleration feed-forward tuning (seed 000)."""
+"""`servotune optimize`: model-based PD + acceleration feed-forward tuning (Zhao et al. 2015)."""
 
 from __future__ import annotations
 
@@ -59,12 +59,12 @@ def tune_config(args):
 def register(sub) -> None:
     p = sub.add_parser(
         "optimize",
-        help="tune PD + feed-forward gains on an identified model (seed 000)",
+        help="tune PD + feed-forward gains on an identified model (Zhao et al. 2015)",
         description=(
             "Simulate the identified model (model.json from `servotune identify`) under the PD + "
             "acceleration feed-forward position controller along 3-4-5 point-to-point moves with "
             "a varying load inertia, and minimise the weighted mean-square following error "
-            "(seed 000 eq. 18) by Fibonacci search of Kp, then Kd, then Kaff. Also gives the "
+            "(Zhao et al. 2015, eq. 18) by Fibonacci search of Kp, then Kd, then Kaff. Also gives the "
             "Ziegler-Nichols set found on the same model and the heuristic tuner's set. Writes "
             "gains.json (input of `servotune validate`) and tuning_rounds.png."))
     p.add_argument("--model", type=Path, required=True, help="model.json from servotune identify")

@@ -22,14 +22,14 @@ def add_validation_arguments(p) -> None:
 def register(sub) -> None:
     p = sub.add_parser(
         "validate",
-        help="measure PD + feed-forward gain sets on the drive over CANopen (seed 000)",
+        help="measure PD + feed-forward gain sets on the drive over CANopen (Zhao et al. 2015)",
         description=(
             "Drive the axis in cyclic synchronous velocity mode (CSV) from the PD + acceleration "
             "feed-forward block at the SYNC period: position feedback by TPDO4 (0x6063), velocity "
             "command by RPDO3 (0x60FF). For each gain set of gains.json (from `servotune "
             "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 %% "
-            "settling time, overshoot) and the tracking error along the tuning moves (seed 000 "
-            "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (seed 000 section 5.3), writes comparison.json "
+            "settling time, overshoot) and the tracking error along the tuning moves (Zhao et al. 2015, "
+            "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (Zhao et al. 2015, section 5.3), writes comparison.json "
             "and step_responses.png (like its Fig. 12). The axis moves: give it room (each set "
             "moves it by about 1.6 rad)."))
     add_bus_arguments(p)
@@ -116,6 +116,6 @@ def run(args) -> int:
     elif not args.quiet:
         print("\n".join(comparison_rows(doc["comparison"])))
         if doc["reduction_vs_zn_pct"]:
-            print(reduction_text(doc["reduction_vs_zn_pct"]) + " (seed 000: >= 50 % on tracking)")
+            print(reduction_text(doc["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
         print(f"\ncomparison and step plot: {out}")
     return 0

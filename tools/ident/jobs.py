@@ -1,4 +1,4 @@
-"""Issue 7's jobs on a real or emulated drive: identify over CANopen, optimize on the model.
+"""The identification jobs on a real or emulated drive: identify over CANopen, optimize on the model.
 
 Each job writes its files into an output folder atomically and returns its document:
 

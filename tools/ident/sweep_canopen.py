@@ -4,7 +4,7 @@ For each frequency of the sweep (log-spaced, ``pipeline.SweepConfig``) the maste
 amplitude [um/s], the frequency [mHz] and the settle time [ms] of the generator and the sample
 count of the trace, starts the generator, lets the drive run (SYNC frames for a drive in sync
 timing, the wall clock otherwise) until the trace says done, uploads the trace DOMAIN (block
-upload) and estimates the response with the least-squares fit of seed 000 eqs. 12-15
+upload) and estimates the response with the least-squares fit of Zhao et al. (2015) eqs. 12-15
 (``sinefit.frequency_point``) on the commanded and the measured velocity, sampled at the same
 instants. The velocity ratio needs no unit conversion (both are um/s).
 

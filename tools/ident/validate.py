@@ -1,4 +1,4 @@
-"""Validation of gain sets on a drive over CANopen (issue 7, item 7), through tools.master.cyclic.
+"""Validation of gain sets on a drive over CANopen, through tools.master.cyclic.
 
 For each named gain set the PD + feed-forward block runs on the drive at the SYNC period:
 
@@ -39,7 +39,7 @@ def validate_over_canopen(runtime: CyclicCsvRuntime, gain_sets: dict[str, Gains]
 
     ``runtime`` must be set up (``setup()`` or inside its ``with`` block). ``responses``, when a
     dict is given, receives the step response of each set by name; ``plot_path`` writes them as
-    a figure like the seed's Fig. 12 (``tools.model.plots.step_responses``).
+    a figure like the paper's Fig. 12 (``tools.model.plots.step_responses``).
     """
     if not gain_sets:
         raise IdentError("validation needs at least one gain set")

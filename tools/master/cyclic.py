@@ -1,4 +1,4 @@
-"""The cyclic CSV runtime: a CANopen motion controller's cycle for one axis (issue 7, item 4).
+"""The cyclic CSV runtime: a CANopen motion controller's cycle for one axis.
 
 ``CyclicCsvRuntime`` closes the position loop of ``firmware_py.pdff.PdffController`` over the
 bus at the SYNC period: each cycle the drive samples its position into TPDO4 (0x6063, encoder

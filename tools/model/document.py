@@ -1,6 +1,6 @@
 """The identified model as a document: datasheet input, the identify result, and its JSON file.
 
-``identify_document`` turns a sweep into the issue-7 identification result (fit, errors,
+``identify_document`` turns a sweep into the identification result (fit, errors,
 parameter groups, physical values); ``save_model``/``load_model`` write and read it atomically as
 JSON, the hand-over from ``servotune identify`` to ``optimize`` and ``validate``. The datasheet
 file (TOML, example ``tools/profiles/zhao_datasheet.toml``) says what the user knows.
@@ -33,7 +33,7 @@ DEFAULT_DATASHEET = "zhao_datasheet.toml"
 
 @dataclass(frozen=True)
 class DriveSettings:
-    """What the user set on the amplifier: velocity PI and command scale (seed 000 section 3)."""
+    """What the user set on the amplifier: velocity PI and command scale (Zhao et al. 2015, section 3)."""
 
     speed_gain_kpv: float
     speed_integral_kiv: float

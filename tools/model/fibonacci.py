@@ -3,7 +3,7 @@
 With F_1 = F_2 = 1, F_{k+1} = F_k + F_{k-1}, ``n`` evaluations shrink the bracket [lo, hi]
 from length L to L / F_{n+1} (plus the small separation ``eps`` of the last pair of points,
 which would otherwise coincide). Every evaluation after the first two reuses one interior
-point, so each round costs one evaluation. The rounds are recorded for plots like the seed's
+point, so each round costs one evaluation. The rounds are recorded for plots like the paper's
 Figs. 9-11.
 """
 

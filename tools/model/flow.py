@@ -1,9 +1,9 @@
-"""The steps of issue 7 as documents: optimize on an identified model, and the comparison table.
+"""The model-based tuning steps as documents: optimize on an identified model, and the comparison table.
 
 ``optimize_document`` runs the Fibonacci tuning (``optimize.tune``) on the identified model along
 the trajectories, finds the Ziegler-Nichols set on the same model (``zn``) and the heuristic
 tuner's set (``heuristic``), and returns the three gain sets with how they were found.
-``comparison_rows`` formats the validation table like the seed's section 5.3.
+``comparison_rows`` formats the validation table like the paper's section 5.3.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ STROKE_PREFIX = "stroke_"
 def tuning_trajectories(period_s: float = 0.001,
                         stroke_weight: float | None = None) -> list[Trajectory]:
     """The two 3-4-5 moves of ``pipeline.default_trajectories`` (weights 0.5, 0.5), plus the
-    10,000 mm stroke of seed 001's axis (20 mm lead, 600 mm/s peak, no load) with
+    10,000 mm stroke of Karakaya et al.'s axis (20 mm lead, 600 mm/s peak, no load) with
     ``stroke_weight`` when given."""
     trajs = default_trajectories(period_s)
     if stroke_weight is not None:

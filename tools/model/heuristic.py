@@ -1,12 +1,12 @@
-"""The heuristic tuner's position gain for the PD + FF comparison (issue 7, baseline 2).
+"""The heuristic tuner's position gain for the PD + FF comparison (its second baseline).
 
-The seed 001 tuner does not tune an external PD + feed-forward controller: it picks a stiffness
+The tuner of Karakaya et al. does not tune an external PD + feed-forward controller: it picks a stiffness
 level and sets the drive's own cascade from the stiffness table, where the position loop gain
 follows the velocity loop gain (2/3 of it, tables/stiffness_400w.csv). Its result applies to
 this comparison as the position-loop gain it would give the axis: the table level whose velocity
 gain equals the identified velocity-loop bandwidth (the -3 dB frequency of omega / vel_cmd of the
 identified model at the validation load), and the table's position gain at that level as Kp.
-The seed 001 cascade has no velocity or acceleration feed-forward, so Kd = 0 and Kaff = 0: a
+The cascade of Karakaya et al. has no velocity or acceleration feed-forward, so Kd = 0 and Kaff = 0: a
 proportional position loop around the drive's velocity loop, as the heuristic tuner leaves it.
 """
 
@@ -56,5 +56,5 @@ def heuristic_gains(plant: PlantModel, load_inertia_kgm2: float = 0.0,
             "table_spd_gain_hz": spd_gain, "table_pos_gain_per_s": pos_gain,
             "rule": "Kp = table position gain at the level whose velocity gain equals the "
                     "identified velocity-loop bandwidth; Kd = Kaff = 0 (no feed-forward in the "
-                    "seed 001 cascade)"}
+                    "Karakaya et al. cascade)"}
     return Gains(pos_gain, 0.0, 0.0), info

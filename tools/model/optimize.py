@@ -1,6 +1,6 @@
-"""Model-based tuning of the PD + acceleration feed-forward gains (seed 000, section 4-5.2).
+"""Model-based tuning of the PD + acceleration feed-forward gains (Zhao et al. 2015, section 4-5.2).
 
-One parameter at a time in the seed's order, Kp, then Kd, then Kaff, each minimised over its
+One parameter at a time in the paper's order, Kp, then Kd, then Kaff, each minimised over its
 range by Fibonacci search of the eq. 18 cost (``simulate.tracking_cost``), the other
 two held at their latest values. The first search starts from the midpoints of the ranges
 (``start="mid"``): from the lower ends (``start="low"``) the coordinate search stops at a corner
@@ -8,7 +8,7 @@ of the stability boundary far from the best admissible set (measured: 7x the cos
 ``passes`` repeats the sequence; the seed does one pass, and with this plant a second pass
 changes nothing (measured), so the default is one.
 
-Ranges: the seed's ranges ([1, 30], [1, 60], [1, 60]) are in the NI PCI-7354's own units and do not
+Ranges: the paper's ranges ([1, 30], [1, 60], [1, 60]) are in the NI PCI-7354's own units and do not
 carry over. By default Kp runs from 1 /s to the model's ultimate gain Ku and Kd from 0 to the
 model's ultimate derivative gain (``zn.ultimate_gain``), both at the identification inertia; Kaff
 from 0 to 0.05 s. The tolerance of each search is its range width / ``kp_steps`` (``kd_steps``),

@@ -35,7 +35,7 @@ class Sweep:
 
 
 def default_trajectories(period_s: float = 0.001) -> list[Trajectory]:
-    """Two representative joint moves with equal weights (seed Table 4: 0 and 30 degrees).
+    """Two representative joint moves with equal weights (Zhao et al. Table 4: 0 and 30 degrees).
 
     The load inertia on the motor shaft varies along each move between 1.2e-3 and 2.0e-3 kg m^2,
     the order of magnitude eq. 19 gives with Table 2 (I_A / j^2 with j = 14 is about 1.2e-3 kg m^2,

@@ -1,4 +1,4 @@
-"""Figures like the seed's: Bode measured vs fitted (Fig. 7), tuning rounds (Figs. 9-11), step
+"""Figures like the paper's: Bode measured vs fitted (Fig. 7), tuning rounds (Figs. 9-11), step
 responses (Fig. 12). Matplotlib with the Agg backend; every file is written atomically."""
 
 from __future__ import annotations

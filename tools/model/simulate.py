@@ -3,7 +3,7 @@
 The plant is the fitted velocity transfer function omega / vel_cmd = (b1 s + b0) / (s^3 + a2 s^2 +
 a1 s + a0) of the section-3 drive, plus the integrator to position. Its s^3 and s^2 coefficients
 are the rotor-inertia terms (J' L and J' (R + Kpi Kii), see docs/identification.md), so a load
-inertia I_L on the shaft multiplies them by rho = (J' + I_L) / J' (the seed's "replace J' with
+inertia I_L on the shaft multiplies them by rho = (J' + I_L) / J' (the paper's "replace J' with
 J' + I_L at all discrete points", eq. 19). The rotor inertia J' comes from the datasheet.
 
 The loop is sampled like a CANopen motion controller: the actual position is sampled at each
@@ -16,7 +16,7 @@ matrix exponential) once per distinct inertia ratio, so the simulation is exact 
 at the controller period, with no small integration step. A varying inertia is quantised to
 relative steps of ``inertia_quantum`` (0.5 % by default).
 
-Cost (seed eq. 18): E = sum_i w_i mean_k e_ik^2 over the trajectories (joint-space following
+Cost (Zhao et al. eq. 18): E = sum_i w_i mean_k e_ik^2 over the trajectories (joint-space following
 error [rad^2]; the Delta robot's forward kinematics come with a later issue).
 """
 
@@ -89,7 +89,7 @@ def move_345(name: str, distance_rad: float, duration_s: float, period_s: float 
     """A 3-4-5 polynomial point-to-point move s = D (10 u^3 - 15 u^4 + 6 u^5), u = t / T.
 
     ``load_inertia_kgm2`` (start, middle) makes the load inertia vary as start + (middle - start)
-    sin(pi u) along the move, the shape of the seed's Fig. 8 between two workspace points.
+    sin(pi u) along the move, the shape of the paper's Fig. 8 between two workspace points.
     """
     if not (duration_s > 0 and period_s > 0):
         raise IdentError("move duration and period must be > 0 s")
@@ -111,7 +111,7 @@ def move_345(name: str, distance_rad: float, duration_s: float, period_s: float 
 
 def stroke(length_mm: float = 10_000.0, lead_mm_per_rev: float = 20.0, peak_mm_per_s: float = 600.0,
            period_s: float = 0.001, weight: float = 1.0) -> Trajectory:
-    """The 10,000 mm stroke (seed 001's test axis) as a 3-4-5 move through a screw of given lead.
+    """The 10,000 mm stroke (Karakaya et al.'s test axis) as a 3-4-5 move through a screw of given lead.
 
     The duration follows from the peak speed: a 3-4-5 move peaks at 1.875 D / T.
     """
@@ -280,7 +280,7 @@ def simulate(plant: PlantModel, gains: Gains, traj: Trajectory, vel_limit_radps:
 
 def tracking_cost(plant: PlantModel, gains: Gains, trajectories: list[Trajectory],
                   vel_limit_radps: float = 300.0, io_delay_cycles: int = 1) -> float:
-    """Seed eq. 18: sum of weight * mean-square following error [rad^2]; inf if it diverged."""
+    """Zhao et al. eq. 18: sum of weight * mean-square following error [rad^2]; inf if it diverged."""
     total = 0.0
     for traj in trajectories:
         r = simulate(plant, gains, traj, vel_limit_radps, io_delay_cycles)

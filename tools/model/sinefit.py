@@ -1,4 +1,4 @@
-"""Least-squares amplitude and phase of a sinusoid of known frequency (seed 000, eqs. 12-15).
+"""Least-squares amplitude and phase of a sinusoid of known frequency (Zhao et al. 2015, eqs. 12-15).
 
 y(t) = A sin(w t + phi) = c1 sin(w t) + c2 cos(w t) with c1 = A cos(phi), c2 = A sin(phi);
 stack Psi = [sin(w t_k), cos(w t_k)] and solve Psi c = Y in the least-squares sense (eq. 14);
