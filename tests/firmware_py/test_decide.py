@@ -267,7 +267,7 @@ def test_property_outputs_within_limits_and_bounds(case, table):
 
 
 def test_proportional_from_factory_set_reproduces_paper_table3_gains(table):
-    """Seed 001: Table 2 (factory) -> Table 3 (optimised) has inertia 100 -> 90, PosGain1
+    """Karakaya et al.: Table 2 (factory) -> Table 3 (optimised) has inertia 100 -> 90, PosGain1
     50 -> 40, SpdGain1 75 -> 60: a strongly oscillating window (g at its 0.80 floor) with a
     torque factor of 0.9 gives exactly that. Eq. 12 then sets SpdInt2 = 1.5 SpdInt1, which
     the paper's Table 3 does not follow (see docs/tuner.md)."""

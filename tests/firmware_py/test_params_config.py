@@ -11,7 +11,7 @@ from firmware_py.params import ParamLimits, TunerParams
 
 def test_params_defaults_are_paper_table2_factory_set():
     p = TunerParams()
-    # Table 2 of seed 001; torque filters "5" read in 0.1 ms units
+    # Table 2 of Karakaya et al.; torque filters "5" read in 0.1 ms units
     assert (p.inertia_ratio_pct, p.pos_gain1, p.spd_gain1, p.spd_int1, p.trq_filt1) == (
         100.0, 50.0, 75.0, 50.0, 0.5)
     assert (p.pos_gain2, p.spd_gain2, p.spd_int2, p.trq_filt2, p.pos_cmd_filter) == (

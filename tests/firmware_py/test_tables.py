@@ -129,7 +129,7 @@ def test_default_table_obeys_published_rules(table):
 
 
 def test_default_table_holds_paper_factory_defaults_at_level_10(table):
-    # seed 001 Table 2: 50 /s, 75 Hz, 50 ms, torque filter 5 (0.1 ms units)
+    # Karakaya et al. Table 2: 50 /s, 75 Hz, 50 ms, torque filter 5 (0.1 ms units)
     assert table.lookup(10) == (50.0, 75.0, 50.0, 0.5)
     assert table.level_of_spd_gain(75.0) == 10.0
 

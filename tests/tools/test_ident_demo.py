@@ -1,4 +1,4 @@
-"""`servotune demo --scenario identify` and `servotune validate`: the whole seed 000 flow over
+"""`servotune demo --scenario identify` and `servotune validate`: the whole Zhao et al. (2015) flow over
 CANopen on the emulated zhao drive, as a user runs it."""
 
 from __future__ import annotations

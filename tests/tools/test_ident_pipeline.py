@@ -15,7 +15,7 @@ def doc(tmp_path_factory):
     return run_offline(plot_dir=tmp_path_factory.mktemp("plots"))
 
 
-def test_pipeline_document_has_the_issue_keys(doc):
+def test_pipeline_document_has_the_documented_keys(doc):
     for key in ("fit.max_amp_err_db", "fit.max_phase_err_deg", "gains.kp", "gains.kd", "gains.kaff"):
         assert math.isfinite(doc[key])
     assert [c["name"] for c in doc["comparison"]] == ["fibonacci", "ziegler_nichols"]
