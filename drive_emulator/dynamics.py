@@ -15,24 +15,11 @@ at a 2 kHz step rate keeps its frequency and its energy (the matrix exponential,
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from numerics.linalg import expm
 
-def expm(a: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring with a 20-term Taylor series."""
-    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    m = a / (2.0 ** squarings)
-    result = np.eye(a.shape[0])
-    term = np.eye(a.shape[0])
-    for k in range(1, 21):
-        term = term @ m / k
-        result = result + term
-    for _ in range(squarings):
-        result = result @ result
-    return result
+__all__ = ["continuous_matrices", "discretise", "expm"]
 
 
 def continuous_matrices(jm: float, jl: float, k: float, c: float, b: float,

@@ -60,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drive_emulator.dynamics import expm
+from numerics.linalg import expm
 
 __all__ = ["ZhaoParams", "ZhaoDrive", "ZhaoModelError", "transfer_function", "frequency_response"]
 

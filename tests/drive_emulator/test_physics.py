@@ -10,10 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drive_emulator.axis import AxisMode, ServoAxis
-from drive_emulator.dynamics import continuous_matrices, discretise, expm
+from drive_emulator.dynamics import continuous_matrices, discretise
 from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS, DriveParams, params_from_raw
 from drive_emulator.plant import Plant
 from drive_emulator.programs import TestRunConfig
+from numerics.linalg import expm
 
 JM = 2.6e-5          # rotor inertia, kg m^2
 LEAD = 20.0          # mm per revolution

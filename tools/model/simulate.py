@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drive_emulator.dynamics import expm
+from numerics.linalg import expm
 from tools.model import IdentError
 
 __all__ = ["PlantModel", "Gains", "Trajectory", "SimResult", "StepMetrics", "move_345", "stroke",
