@@ -17,9 +17,12 @@ acceleration       um/s^2                                     0x6083 0x6084 0x60
 torque             per mille of rated torque (1.27 N m)       0x6071 0x6072 0x6074 0x6077
 =================  =========================================  ==========================
 
-Manufacturer objects: drive parameters 0x3003..0x3222 (from ``params.PARAMETERS``, raw units,
-``engineering = raw * scale``), parameter staging 0x3FFF, test run 0x2E00, log 0x2F10, signal generator 0x2F20 and trace 0x2F30
-(``drive_emulator.scope``). CiA 402 feed constant 0x6092 (the screw lead in um per revolution).
+Manufacturer objects, declared with their sub-indices in ``protocol.vendor`` (the family's
+manufacturer profile, which the tools read too): drive parameters 0x3003..0x3222
+(``PARAMETERS``, raw units, ``engineering = raw * scale``), parameter staging 0x3FFF, test run
+0x2E00, log 0x2F10, signal generator 0x2F20 and trace 0x2F30 (the logic: ``drive_emulator.scope``).
+CiA 402 feed constant 0x6092 (the screw lead in um per revolution). This module adds what the
+declaration leaves to the drive: names, access, ranges, factory values and descriptions.
 """
 
 from __future__ import annotations
@@ -31,47 +34,36 @@ from protocol.cobid import (check_node_id, emcy_cobid, rpdo_cobid, sdo_rx_cobid,
 from protocol.od import Access, DataType, ObjectDictionary, ObjectType, OdEntry
 from protocol.pdo import add_pdo_objects, set_default_mapping
 
-from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS
+from protocol.cia402 import OpMode
+from protocol.vendor import (DEVICE_TYPE, FEED_INDEX, GENERATOR_AMPLITUDE_MAX_UM_S,
+                             GENERATOR_INDEX, LOG_INDEX, LOG_MAX_PER_READ, MAX_TORQUE_SPEC,
+                             PARAMETERS, PRODUCT_CODE, REVISION, STAGING_INDEX, TEST_RUN_INDEX,
+                             TEST_RUN_MODE, TRACE_CAPACITY, TRACE_INDEX, VENDOR_ID,
+                             GeneratorSub, LogSub, StagingSub, TestRunSub, TraceSub,
+                             supported_drive_modes)
+
 from drive_emulator.programs import TestRunConfig
-from drive_emulator.scope import TRACE_CAPACITY
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 I8, I16, I32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32
 RO, RW, WO, CONST = Access.RO, Access.RW, Access.WO, Access.CONST
 
-# --- identity (0x1018) and device type (0x1000) -----------------------------------------
-VENDOR_ID = 0x00000A5E          # no CiA-assigned vendor id: a private value, documented
-PRODUCT_CODE = 0x00000400       # "400 W"
-REVISION = 0x00010000           # 1.0
-DEVICE_TYPE = 0x00020192        # CiA 402 (0x0192), additional information 0x0002 = servo drive
-
-# --- manufacturer objects ---------------------------------------------------------------
-STAGING_INDEX = 0x3FFF
-TEST_RUN_INDEX = 0x2E00
-LOG_INDEX = 0x2F10
-GENERATOR_INDEX = 0x2F20        # signal generator (sine velocity command)
-TRACE_INDEX = 0x2F30            # trace of commanded and actual velocity
-FEED_INDEX = 0x6092             # CiA 402 feed constant
+# --- CiA 301 objects this drive gives a meaning ------------------------------------------
 SAVE_INDEX = 0x1010
 LOAD_INDEX = 0x1011
 SAVE_SIGNATURE = 0x65766173     # "save" in little-endian ASCII (CiA 301)
 LOAD_SIGNATURE = 0x64616F6C     # "load"
-TEST_RUN_MODE = -1              # manufacturer mode of operation: built-in test-run program
 
-LOG_MAX_PER_READ = 200          # records per DOMAIN upload, upper limit of 0x2F10:05
 DEFAULT_LEAD_MM = 20.0          # screw lead of the default plant (0x6092 factory value)
-GENERATOR_AMPLITUDE_MAX_UM_S = 10_000_000
 TRACE_RATE_DEFAULT_HZ = 2000
 
-# --- CiA 402 modes this drive supports (0x6502 bits) -------------------------------------
-MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST = 1, 3, 8, 9, 10
+# --- CiA 402 modes of the cascade drive (0x6502); an axis class says which it supports ---
+MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST = (int(OpMode.PP), int(OpMode.PV), int(OpMode.CSP),
+                                                  int(OpMode.CSV), int(OpMode.CST))
 SUPPORTED_MODES = (MODE_PP, MODE_PV, MODE_CSP, MODE_CSV, MODE_CST, TEST_RUN_MODE)
 # bit 0 PP, bit 2 PV, bit 7 CSP, bit 8 CSV, bit 9 CST; bit 16 (manufacturer range 16..31):
 # the test-run mode -1.
-SUPPORTED_DRIVE_MODES = (1 << 0) | (1 << 2) | (1 << 7) | (1 << 8) | (1 << 9) | (1 << 16)
-# the "zhao" plant kind is a velocity-mode amplifier: PV and CSV only (bits 2 and 8)
-ZHAO_SUPPORTED_MODES = (MODE_PV, MODE_CSV)
-ZHAO_SUPPORTED_DRIVE_MODES = (1 << 2) | (1 << 8)
+SUPPORTED_DRIVE_MODES = supported_drive_modes(SUPPORTED_MODES)
 
 # --- default PDO mapping (index, subindex, bits) ------------------------------------------
 # TPDO1: state, event driven (on change of the statusword or mode display, at most every
@@ -96,7 +88,7 @@ MAX_PDO_ENTRIES = 8
 def _var(index: int, name: str, data_type: DataType, access: Access, default: object, *,
          sub: int = 0, lo: object = None, hi: object = None, unit: str = "", scale: float = 1.0,
          pdo: bool = False, description: str = "") -> OdEntry:
-    return OdEntry(index, sub, name, data_type, access, default, lo, hi, unit, scale, pdo,
+    return OdEntry(index, int(sub), name, data_type, access, default, lo, hi, unit, scale, pdo,
                    description)
 
 
@@ -219,15 +211,16 @@ def _parameters(od: ObjectDictionary) -> None:
         od.add(_var(spec.index, spec.name, U16, RW, spec.default_raw, lo=spec.min_raw,
                     hi=spec.max_raw, unit=unit, scale=scale,
                     description=f"{spec.description}; raw unit {spec.unit_raw}"))
+    S = StagingSub
     od.add_record(STAGING_INDEX, "Parameter staging", [
-        _var(STAGING_INDEX, "Stage mode", U8, RW, 0, sub=1, lo=0, hi=1,
+        _var(STAGING_INDEX, "Stage mode", U8, RW, 0, sub=S.STAGE_MODE, lo=0, hi=1,
              description="1 = hold parameter writes until commit; reads return the staged "
                          "values"),
-        _var(STAGING_INDEX, "Commit", U8, WO, 1, sub=2, lo=1, hi=1,
+        _var(STAGING_INDEX, "Commit", U8, WO, 1, sub=S.COMMIT, lo=1, hi=1,
              description="write 1: apply every held write at one servo-cycle boundary"),
-        _var(STAGING_INDEX, "Discard", U8, WO, 1, sub=3, lo=1, hi=1,
+        _var(STAGING_INDEX, "Discard", U8, WO, 1, sub=S.DISCARD, lo=1, hi=1,
              description="write 1: drop the held writes"),
-        _var(STAGING_INDEX, "Active parameter set", U16, RO, 0, sub=4, pdo=True,
+        _var(STAGING_INDEX, "Active parameter set", U16, RO, 0, sub=S.ACTIVE_SET, pdo=True,
              description="counter of applied parameter sets (the log's param_set)"),
     ])
 
@@ -240,80 +233,85 @@ def _engineering_unit(unit_raw: str) -> str:
 
 
 def _test_run(od: ObjectDictionary) -> None:
-    d = TestRunConfig()
+    d, S = TestRunConfig(), TestRunSub
     od.add_record(TEST_RUN_INDEX, "Test run", [
-        _var(TEST_RUN_INDEX, "Program", U8, RW, d.program, sub=1, lo=1, hi=3,
+        _var(TEST_RUN_INDEX, "Program", U8, RW, d.program, sub=S.PROGRAM, lo=1, hi=3,
              description="1 constant speed, 2 variable speed, 3 point-to-point steps"),
-        _var(TEST_RUN_INDEX, "Stroke", U32, RW, int(d.stroke_mm), sub=2, lo=1, unit="mm"),
-        _var(TEST_RUN_INDEX, "Speed 1", U32, RW, int(d.speed1_mm_s), sub=3, lo=1,
+        _var(TEST_RUN_INDEX, "Stroke", U32, RW, int(d.stroke_mm), sub=S.STROKE_MM, lo=1, unit="mm"),
+        _var(TEST_RUN_INDEX, "Speed 1", U32, RW, int(d.speed1_mm_s), sub=S.SPEED1_MM_S, lo=1,
              unit="mm/s"),
-        _var(TEST_RUN_INDEX, "Speed 2", U32, RW, int(d.speed2_mm_s), sub=4, lo=1,
+        _var(TEST_RUN_INDEX, "Speed 2", U32, RW, int(d.speed2_mm_s), sub=S.SPEED2_MM_S, lo=1,
              unit="mm/s"),
-        _var(TEST_RUN_INDEX, "Acceleration", U32, RW, int(round(d.accel_mm_s2)), sub=5, lo=1,
+        _var(TEST_RUN_INDEX, "Acceleration", U32, RW, int(round(d.accel_mm_s2)),
+             sub=S.ACCEL_MM_S2, lo=1,
              unit="mm/s^2"),
-        _var(TEST_RUN_INDEX, "Dwell", U16, RW, int(d.dwell_ms), sub=6, unit="ms"),
-        _var(TEST_RUN_INDEX, "Step size", U32, RW, int(d.step_mm), sub=7, lo=1, unit="mm"),
+        _var(TEST_RUN_INDEX, "Dwell", U16, RW, int(d.dwell_ms), sub=S.DWELL_MS, unit="ms"),
+        _var(TEST_RUN_INDEX, "Step size", U32, RW, int(d.step_mm), sub=S.STEP_MM, lo=1, unit="mm"),
     ])
 
 
 def _log(od: ObjectDictionary) -> None:
+    S = LogSub
     od.add_record(LOG_INDEX, "Log", [
-        _var(LOG_INDEX, "Log read seq", U32, RW, 0, sub=1,
+        _var(LOG_INDEX, "Log read seq", U32, RW, 0, sub=S.READ_SEQ,
              description="first sequence number the next read of sub2 returns; advances by "
                          "the records returned. Below the oldest held: abort 0x06090032; "
                          "above newest+1: 0x06090031"),
-        _var(LOG_INDEX, "Log records", DataType.DOMAIN, RO, b"", sub=2,
+        _var(LOG_INDEX, "Log records", DataType.DOMAIN, RO, b"", sub=S.RECORDS,
              description="up to sub5 packed 40-byte records from sub1 (layout "
-                         "drive_emulator.log.LOG_RECORD); records overwritten since sub1 was "
+                         "protocol.vendor.LOG_RECORD); records overwritten since sub1 was "
                          "set: abort 0x08000020"),
-        _var(LOG_INDEX, "Newest seq", U32, RO, 0, sub=3,
+        _var(LOG_INDEX, "Newest seq", U32, RO, 0, sub=S.NEWEST_SEQ,
              description="0xFFFFFFFF while the log is empty"),
-        _var(LOG_INDEX, "Oldest seq", U32, RO, 0, sub=4,
+        _var(LOG_INDEX, "Oldest seq", U32, RO, 0, sub=S.OLDEST_SEQ,
              description="0xFFFFFFFF while the log is empty"),
-        _var(LOG_INDEX, "Max records per read", U16, RW, 100, sub=5, lo=1,
+        _var(LOG_INDEX, "Max records per read", U16, RW, 100, sub=S.MAX_PER_READ, lo=1,
              hi=LOG_MAX_PER_READ),
-        _var(LOG_INDEX, "Log period", U16, RW, 100, sub=6, lo=1, hi=1000, unit="ms"),
+        _var(LOG_INDEX, "Log period", U16, RW, 100, sub=S.PERIOD_MS, lo=1, hi=1000, unit="ms"),
     ])
 
 
 def _scope(od: ObjectDictionary) -> None:
+    S = GeneratorSub
     od.add_record(GENERATOR_INDEX, "Signal generator", [
-        _var(GENERATOR_INDEX, "Amplitude", U32, RW, 15915, sub=1, lo=1,
+        _var(GENERATOR_INDEX, "Amplitude", U32, RW, 15915, sub=S.AMPLITUDE_UM_S, lo=1,
              hi=GENERATOR_AMPLITUDE_MAX_UM_S, unit="um/s", scale=0.001,
              description="sine amplitude A (15915 um/s = 5 rad/s at a 20 mm lead)"),
-        _var(GENERATOR_INDEX, "Frequency", U32, RW, 1000, sub=2, lo=1, unit="mHz",
+        _var(GENERATOR_INDEX, "Frequency", U32, RW, 1000, sub=S.FREQUENCY_MHZ, lo=1, unit="mHz",
              scale=0.001,
              description="f in mHz (used exactly: f = value / 1000 Hz); at or above half the "
                          "trace rate 0x2F30:1: abort 0x06090031"),
-        _var(GENERATOR_INDEX, "Settle time", U16, RW, 100, sub=3, unit="ms",
+        _var(GENERATOR_INDEX, "Settle time", U16, RW, 100, sub=S.SETTLE_MS, unit="ms",
              description="the generator runs this long before the trace records"),
-        _var(GENERATOR_INDEX, "Control", U8, RW, 0, sub=4, lo=0, hi=1,
+        _var(GENERATOR_INDEX, "Control", U8, RW, 0, sub=S.CONTROL, lo=0, hi=1,
              description="1 = start (OPERATION ENABLED in PV or CSV, else abort 0x08000022): "
                          "velocity command = 0x60FF + A sin(2 pi f t), t = 0 at the start; "
                          "after the settle time the trace records 0x2F30:2 samples, then the "
                          "generator stops. 0 = stop. Reads 1 while running"),
-        _var(GENERATOR_INDEX, "Status", U8, RO, 0, sub=5,
+        _var(GENERATOR_INDEX, "Status", U8, RO, 0, sub=S.STATUS,
              description="0 idle, 1 settling, 2 recording, 3 done, 4 aborted (left "
                          "OPERATION ENABLED, mode change, fault, or stopped by writing 0)"),
     ])
+    S = TraceSub
     od.add_record(TRACE_INDEX, "Trace", [
-        _var(TRACE_INDEX, "Trace rate", U32, RW, TRACE_RATE_DEFAULT_HZ, sub=1, unit="Hz",
+        _var(TRACE_INDEX, "Trace rate", U32, RW, TRACE_RATE_DEFAULT_HZ, sub=S.RATE_HZ, unit="Hz",
              description="must divide the servo rate exactly (else abort 0x06090030); "
                          "refused 0x08000022 while the generator runs"),
-        _var(TRACE_INDEX, "Sample count", U32, RW, 1000, sub=2, lo=1, hi=TRACE_CAPACITY,
+        _var(TRACE_INDEX, "Sample count", U32, RW, 1000, sub=S.SAMPLE_COUNT, lo=1,
+             hi=TRACE_CAPACITY,
              description="samples one trace records"),
-        _var(TRACE_INDEX, "Recorded", U32, RO, 0, sub=3,
+        _var(TRACE_INDEX, "Recorded", U32, RO, 0, sub=S.RECORDED,
              description="samples recorded in the current trace"),
-        _var(TRACE_INDEX, "Capacity", U32, RO, TRACE_CAPACITY, sub=4),
-        _var(TRACE_INDEX, "Read offset", U32, RW, 0, sub=5,
+        _var(TRACE_INDEX, "Capacity", U32, RO, TRACE_CAPACITY, sub=S.CAPACITY),
+        _var(TRACE_INDEX, "Read offset", U32, RW, 0, sub=S.READ_OFFSET,
              description="first sample the next read of sub6 returns; above sub3: abort "
                          "0x06090031"),
-        _var(TRACE_INDEX, "Data", DataType.DOMAIN, RO, b"", sub=6,
+        _var(TRACE_INDEX, "Data", DataType.DOMAIN, RO, b"", sub=S.DATA,
              description="at most sub7 samples from sub5 (sub5 advances by the count "
                          "returned); 8 bytes each, little-endian: INTEGER32 commanded velocity "
                          "um/s, INTEGER32 actual velocity um/s; sample k at t = (k + 1) / rate "
                          "after the recording start"),
-        _var(TRACE_INDEX, "Max samples per read", U16, RW, 4096, sub=7, lo=1,
+        _var(TRACE_INDEX, "Max samples per read", U16, RW, 4096, sub=S.MAX_PER_READ, lo=1,
              hi=TRACE_CAPACITY),
     ])
 

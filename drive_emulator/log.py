@@ -1,66 +1,32 @@
-"""The drive's periodic log: a 40-byte record every log period, kept in a ring buffer.
+"""The drive's periodic log: one record every log period, kept in a ring buffer.
 
-Record layout (little-endian, 40 bytes), the format a master decodes from object 0x2F10:
-
-| offset | field | type | unit |
-|---|---|---|---|
-| 0 | seq | UINT32 | record number, 0, 1, 2, ... without gaps |
-| 4 | t_ms | UINT32 | simulated time of the sample |
-| 8 | cmd_vel | REAL32 | mm/s, commanded velocity (after the position command filter) |
-| 12 | act_vel | REAL32 | mm/s, detected motor velocity |
-| 16 | cmd_pos | REAL32 | mm, commanded position |
-| 20 | act_pos | REAL32 | mm, encoder position |
-| 24 | cmd_trq | REAL32 | % rated, J_motor (1 + ratio setting/100) x commanded angular acceleration |
-| 28 | act_trq | REAL32 | % rated, measured motor torque |
-| 32 | following_error | REAL32 | mm, cmd_pos - act_pos |
-| 36 | statusword | UINT16 | CiA 402 0x6041 at the sample |
-| 38 | param_set | UINT16 | count of committed parameter sets (mod 65536) |
+The record (40 bytes little-endian, seq, t_ms, commanded and actual velocity and position,
+commanded and actual torque, following error, statusword, parameter-set counter) is declared
+with the family's vendor objects in ``protocol.vendor`` (``LOG_RECORD``, ``LOG_DTYPE``,
+``decode_records``), where a master reads it too; this module is the drive's buffer of them,
+read through object 0x2F10.
 """
 
 from __future__ import annotations
 
-import struct
 import threading
 
-import construct as cs
 import numpy as np
 
-LOG_RECORD = cs.Struct(
-    "seq" / cs.Int32ul,
-    "t_ms" / cs.Int32ul,
-    "cmd_vel" / cs.Float32l,
-    "act_vel" / cs.Float32l,
-    "cmd_pos" / cs.Float32l,
-    "act_pos" / cs.Float32l,
-    "cmd_trq" / cs.Float32l,
-    "act_trq" / cs.Float32l,
-    "following_error" / cs.Float32l,
-    "statusword" / cs.Int16ul,
-    "param_set" / cs.Int16ul,
-)
-LOG_RECORD_SIZE = 40
+from protocol.errors import SdoAbortCode, SdoAbortError
+from protocol.vendor import (LOG_DTYPE, LOG_INDEX, LOG_RECORD, LOG_RECORD_SIZE,
+                             LOG_RECORD_STRUCT, LogSub, decode_records)
 
-LOG_DTYPE = np.dtype([
-    ("seq", "<u4"), ("t_ms", "<u4"),
-    ("cmd_vel", "<f4"), ("act_vel", "<f4"), ("cmd_pos", "<f4"), ("act_pos", "<f4"),
-    ("cmd_trq", "<f4"), ("act_trq", "<f4"), ("following_error", "<f4"),
-    ("statusword", "<u2"), ("param_set", "<u2"),
-])
+from drive_emulator.errors import EmulatorError
 
-# the same layout for the hot path (struct is several times faster than construct)
-_PACK = struct.Struct("<II7fHH")
-assert _PACK.size == LOG_RECORD_SIZE == LOG_RECORD.sizeof() == LOG_DTYPE.itemsize
+__all__ = ["LOG_DTYPE", "LOG_RECORD", "LOG_RECORD_SIZE", "LogBuffer", "LogCursor",
+           "LogRangeError", "decode_records"]
+
+_PACK = LOG_RECORD_STRUCT     # the hot path packs with struct, not construct
 
 
-class LogRangeError(LookupError):
+class LogRangeError(EmulatorError, LookupError):
     """A read from a sequence number the buffer does not hold (overwritten or in the future)."""
-
-
-def decode_records(data: bytes) -> np.ndarray:
-    """Records (LOG_DTYPE) from a whole number of 40-byte records."""
-    if len(data) % LOG_RECORD_SIZE:
-        raise ValueError(f"log data length {len(data)} is not a multiple of {LOG_RECORD_SIZE}")
-    return np.frombuffer(bytes(data), dtype=LOG_DTYPE).copy()
 
 
 class LogBuffer:
@@ -140,3 +106,43 @@ class LogBuffer:
         if n is None:
             n = self.capacity
         return decode_records(self.read_bytes(from_seq, n))
+
+
+class LogCursor:
+    """The read position of object 0x2F10 over a LogBuffer.
+
+    0x2F10:01 is the first sequence number the next upload of 0x2F10:02 returns; every upload
+    advances it by the records returned, and a master that loses an upload rewinds it. Writing
+    a value below the oldest record aborts 0x06090032 (too low), above newest + 1 0x06090031
+    (too high); an upload whose records were overwritten since aborts 0x08000020.
+    """
+
+    def __init__(self, log: LogBuffer) -> None:
+        self.log = log
+        self.read_seq = 0
+
+    def reset(self) -> None:
+        self.read_seq = 0
+
+    def seek(self, value: int) -> None:
+        """A write of 0x2F10:01."""
+        log = self.log
+        oldest = max(0, log.oldest_seq)
+        if value < oldest:
+            raise SdoAbortError(SdoAbortCode.VALUE_TOO_LOW, LOG_INDEX, LogSub.READ_SEQ,
+                                f"record {value} was overwritten; the oldest held is {oldest}")
+        if value > log.newest_seq + 1:
+            raise SdoAbortError(SdoAbortCode.VALUE_TOO_HIGH, LOG_INDEX, LogSub.READ_SEQ,
+                                f"record {value} does not exist yet; the newest is "
+                                f"{log.newest_seq}")
+        self.read_seq = value
+
+    def read(self, max_count: int) -> bytes:
+        """An upload of 0x2F10:02: up to ``max_count`` records from the read position."""
+        try:
+            data = self.log.read_bytes(self.read_seq, max_count)
+        except LogRangeError as exc:
+            raise SdoAbortError(SdoAbortCode.CANNOT_STORE, LOG_INDEX, LogSub.RECORDS,
+                                str(exc)) from None
+        self.read_seq += len(data) // LOG_RECORD_SIZE
+        return data

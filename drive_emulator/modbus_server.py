@@ -53,11 +53,12 @@ from pymodbus.server import ModbusTcpServer
 
 from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import ObjectDictionary
+from protocol.vendor import LOG_RECORD_SIZE
+from protocol.vendor_modbus import (LOG_RECORD_WORDS, LOG_WINDOW_RECORDS, MapValueError,
+                                    RegisterDef, RegisterMap, Table, registers_from_bytes,
+                                    registers_from_value, value_from_registers)
 
-from drive_emulator.log import LOG_RECORD_SIZE
-from drive_emulator.modbus_map import (LOG_RECORD_WORDS, LOG_WINDOW_RECORDS, MapValueError,
-                                       RegisterDef, RegisterMap, Table, registers_from_bytes,
-                                       registers_from_value, value_from_registers)
+from drive_emulator.errors import EmulatorError
 
 # pymodbus logs every refused frame at error level; without a handler configured by the
 # application those lines would reach stderr through logging's last resort.
@@ -68,7 +69,7 @@ DEFAULT_PORT = 5020
 SERVED_FUNCTION_CODES = (3, 4, 6, 16, 23)
 
 
-class ModbusServerError(Exception):
+class ModbusServerError(EmulatorError):
     """Root of this module's exceptions; the message is one line a user can act on."""
 
 

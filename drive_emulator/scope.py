@@ -24,56 +24,34 @@ n_samples  -       samples per trace (0x2F30:2), 1..TRACE_CAPACITY
 =========  ======  ============================================================
 
 One sample is 8 bytes little-endian: int32 commanded velocity [um/s], int32 actual (measured)
-velocity [um/s] (``TRACE_SAMPLE``, ``TRACE_DTYPE``, ``decode_samples``).
+velocity [um/s]. The objects, the sample format and the status values are the family's vendor
+declarations (``protocol.vendor``: ``GENERATOR_INDEX``, ``TRACE_INDEX``, ``TRACE_SAMPLE``,
+``TRACE_DTYPE``, ``decode_trace_samples``, ``GeneratorStatus``), which a master reads too.
 """
 
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 
-import construct as cs
 import numpy as np
 
 from protocol.errors import SdoAbortCode
+from protocol.vendor import TRACE_CAPACITY, TRACE_DTYPE, TRACE_SAMPLE_SIZE, GeneratorStatus
 
-__all__ = ["GeneratorStatus", "Scope", "ScopeError", "TRACE_CAPACITY", "TRACE_DTYPE",
-           "TRACE_SAMPLE", "TRACE_SAMPLE_SIZE", "TraceBuffer", "check_frequency",
-           "check_trace_rate", "decode_samples"]
+from drive_emulator.errors import EmulatorError
 
-TRACE_CAPACITY = 16384          # samples the trace buffer holds (0x2F30:4)
-TRACE_SAMPLE = cs.Struct("cmd_vel_um_s" / cs.Int32sl, "act_vel_um_s" / cs.Int32sl)
-TRACE_SAMPLE_SIZE = 8
-TRACE_DTYPE = np.dtype([("cmd_vel_um_s", "<i4"), ("act_vel_um_s", "<i4")])
-assert TRACE_SAMPLE.sizeof() == TRACE_SAMPLE_SIZE == TRACE_DTYPE.itemsize
+__all__ = ["GeneratorStatus", "Scope", "ScopeError", "TRACE_CAPACITY", "TraceBuffer",
+           "check_frequency", "check_trace_rate"]
 
 _I32_LO, _I32_HI = -(2 ** 31), 2 ** 31 - 1
 
 
-class GeneratorStatus(IntEnum):
-    """0x2F20:5."""
-
-    IDLE = 0
-    SETTLING = 1
-    RECORDING = 2
-    DONE = 3
-    ABORTED = 4      # left OPERATION ENABLED, mode change, fault, or stopped by a write of 0
-
-
-class ScopeError(ValueError):
+class ScopeError(EmulatorError, ValueError):
     """A generator or trace setting the drive refuses; ``abort_code`` is the SDO abort code."""
 
     def __init__(self, abort_code: SdoAbortCode, message: str) -> None:
         super().__init__(message)
         self.abort_code = abort_code
-
-
-def decode_samples(data: bytes) -> np.ndarray:
-    """Samples (TRACE_DTYPE) from a whole number of 8-byte samples (an upload of 0x2F30:6)."""
-    if len(data) % TRACE_SAMPLE_SIZE:
-        raise ValueError(f"trace data length {len(data)} is not a multiple of "
-                         f"{TRACE_SAMPLE_SIZE}")
-    return np.frombuffer(bytes(data), dtype=TRACE_DTYPE).copy()
 
 
 def check_trace_rate(rate_hz: int, servo_rate_hz: float) -> int:

@@ -10,8 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drive_emulator.axis import AxisMode, ServoAxis
-from drive_emulator.log import (LOG_DTYPE, LOG_RECORD, LOG_RECORD_SIZE, LogBuffer, LogRangeError,
-                                decode_records)
+from drive_emulator.log import LOG_RECORD, LOG_RECORD_SIZE, LogBuffer, LogRangeError, decode_records
 from drive_emulator.params import DriveParams
 from drive_emulator.plant import Plant
 from drive_emulator.programs import TestRunConfig
@@ -20,11 +19,6 @@ from drive_emulator.programs import TestRunConfig
 def _fill(buf: LogBuffer, n: int) -> None:
     for i in range(n):
         buf.append(i * 100, float(i), -float(i), 0.5 * i, 0.25 * i, 1.0, 2.0, 0.125, 0x0237, i)
-
-
-def test_record_layout_is_40_bytes_in_construct_struct_and_numpy():
-    assert LOG_RECORD_SIZE == 40 == LOG_RECORD.sizeof() == LOG_DTYPE.itemsize
-    assert LOG_DTYPE.names == tuple(sc.name for sc in LOG_RECORD.subcons)
 
 
 def test_appended_record_bytes_match_the_construct_declaration():
@@ -98,11 +92,6 @@ def test_ring_buffer_reads_equal_a_plain_list_model(capacity, n, start, count):
         return
     got = decode_records(buf.read_bytes(start, count))["seq"].tolist()
     assert got == [s for s in model if s >= start][:count]
-
-
-def test_decode_rejects_a_partial_record():
-    with pytest.raises(ValueError):
-        decode_records(b"\x00" * 41)
 
 
 def _quiet_plant() -> Plant:

@@ -18,11 +18,11 @@ import pytest
 
 from drive_emulator.device import DriveEmulator
 from drive_emulator.dictionary import build_dictionary
-from drive_emulator.modbus_map import REGISTER_MAP
 from drive_emulator.modbus_server import start_drive_modbus_server
 from protocol.canbus import CanPort
 from protocol.od import DataType
 from protocol.sdo import SdoClient
+from protocol.vendor_modbus import REGISTER_MAP
 
 from .test_modbus_fixtures import check_map_fits, client_for
 from .test_modbus_robustness import _bad_frames

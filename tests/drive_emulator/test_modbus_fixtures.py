@@ -17,11 +17,11 @@ import threading
 from pymodbus.client import ModbusTcpClient
 
 from drive_emulator.log import LOG_RECORD_SIZE, LogBuffer, LogRangeError
-from drive_emulator.modbus_map import REGISTER_MAP, RegisterMap, Table
 from drive_emulator.modbus_server import start_modbus_server
 from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS
 from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import Access, DataType, ObjectDictionary, OdEntry
+from protocol.vendor_modbus import REGISTER_MAP, RegisterMap, Table
 
 U8, I8, U16, I16, U32, I32 = (DataType.UNSIGNED8, DataType.INTEGER8, DataType.UNSIGNED16,
                               DataType.INTEGER16, DataType.UNSIGNED32, DataType.INTEGER32)

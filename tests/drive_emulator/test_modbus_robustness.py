@@ -14,8 +14,8 @@ import threading
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drive_emulator.modbus_map import REGISTER_MAP, Table
 from drive_emulator.modbus_server import DriveRegisters, RegisterAccessError
+from protocol.vendor_modbus import REGISTER_MAP, Table
 
 from .test_modbus_fixtures import NODE, FakeDrive, client_for, drive_like_od, raw_request, served
 

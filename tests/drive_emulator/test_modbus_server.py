@@ -13,13 +13,13 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 
 from drive_emulator.log import LOG_RECORD_SIZE
-from drive_emulator.modbus_map import (LOG_WINDOW_ADDRESS, REGISTER_MAP, RegisterMap, Table,
-                                       register_map_csv, register_map_markdown)
 from drive_emulator.modbus_server import (ModbusAddressError, ModbusServerError,
                                           exception_for_abort, parse_modbus_address,
                                           start_modbus_server)
 from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import DataType
+from protocol.vendor_modbus import (LOG_WINDOW_ADDRESS, REGISTER_MAP, RegisterMap, Table,
+                                    register_map_csv, register_map_markdown)
 
 from .test_modbus_fixtures import NODE, FakeDrive, client_for, drive_like_od, raw_request, served
 

@@ -20,13 +20,14 @@ from typing import Callable
 
 from protocol.errors import ProtocolError
 from protocol.od import DataType
+from protocol.vendor import GENERATOR_INDEX, GeneratorSub
 from tools.logs.atomic import atomic_write_json
 from tools.model import IdentError
 from tools.model.document import DriveSettings, identify_document, save_model
 from tools.model.optimize import TuneConfig
 from tools.model.pipeline import SweepConfig
 from tools.model.simulate import PlantModel
-from tools.ident.sweep_canopen import GEN_INDEX, prepare_drive, sweep_over_canopen
+from tools.ident.sweep_canopen import prepare_drive, sweep_over_canopen
 from tools.model.tffit import Datasheet, TfFit
 from tools.links.base import LinkError
 
@@ -36,7 +37,8 @@ Progress = Callable[[str], None]
 
 
 def _stop_drive(link) -> None:
-    for action in (lambda: link.write_object(GEN_INDEX, 4, 0, DataType.UNSIGNED8),
+    for action in (lambda: link.write_object(GENERATOR_INDEX, GeneratorSub.CONTROL, 0,
+                                             DataType.UNSIGNED8),
                    lambda: link.write_object(0x60FF, 0, 0, DataType.INTEGER32),
                    link.disable):
         try:

@@ -26,26 +26,25 @@ from typing import Callable
 
 import numpy as np
 
-from protocol.errors import SdoAbortError
+from protocol.cia402 import OpMode
+from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import DataType
+from protocol.vendor import (FEED_INDEX, GENERATOR_INDEX, TRACE_INDEX, TRACE_SAMPLE_SIZE,
+                             GeneratorStatus, GeneratorSub, TraceSub, decode_trace_samples)
 from tools.model import IdentError
 from tools.model.pipeline import Sweep, SweepConfig
 from tools.model.sinefit import frequency_point
 from tools.links.base import LinkError, state_name
 
-__all__ = ["GEN_INDEX", "TRACE_INDEX", "FEED_INDEX", "TraceInfo", "feed_um_per_rev",
-           "trace_info", "prepare_drive", "sweep_plan", "sweep_over_canopen", "SweepRefused"]
+__all__ = ["TraceInfo", "feed_um_per_rev", "trace_info", "prepare_drive", "sweep_plan",
+           "sweep_over_canopen", "SweepRefused"]
 
-GEN_INDEX = 0x2F20
-TRACE_INDEX = 0x2F30
-FEED_INDEX = 0x6092
-MODE_PV, MODE_CSV = 3, 9
-SAMPLE_BYTES = 8
+MODE_PV, MODE_CSV = int(OpMode.PV), int(OpMode.CSV)
 
 U8, U16, U32, I8, I32 = (DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32,
                          DataType.INTEGER8, DataType.INTEGER32)
 
-_STATUS = {0: "idle", 1: "settling", 2: "recording", 3: "done", 4: "aborted"}
+_STATUS = {status: status.name.lower() for status in GeneratorStatus}
 
 
 class SweepRefused(IdentError):
@@ -71,9 +70,9 @@ def feed_um_per_rev(link) -> float:
 
 def trace_info(link) -> TraceInfo:
     try:
-        rate = link.read_object(TRACE_INDEX, 1, U32)
-        cap = link.read_object(TRACE_INDEX, 4, U32)
-        per = link.read_object(TRACE_INDEX, 7, U16)
+        rate = link.read_object(TRACE_INDEX, TraceSub.RATE_HZ, U32)
+        cap = link.read_object(TRACE_INDEX, TraceSub.CAPACITY, U32)
+        per = link.read_object(TRACE_INDEX, TraceSub.MAX_PER_READ, U16)
     except SdoAbortError as exc:
         raise SweepRefused(
             f"{link.description} has no trace object 0x{TRACE_INDEX:04X} (abort 0x{exc.code:08X}, "
@@ -117,7 +116,7 @@ def sweep_plan(cfg: SweepConfig, rate_hz: float, capacity: int) -> list[tuple[fl
 
 
 def _refusal(link, exc: SdoAbortError, what: str) -> SweepRefused:
-    if exc.code == 0x08000022:
+    if exc.code == SdoAbortCode.CANNOT_STORE_DEVICE_STATE:
         sw = link.statusword()
         mode = link.read_object(0x6061, 0, I8)
         return SweepRefused(
@@ -126,9 +125,10 @@ def _refusal(link, exc: SdoAbortError, what: str) -> SweepRefused:
             "generator runs only in OPERATION ENABLED in velocity mode (PV 3 or CSV 9)")
     where = f"0x{exc.index:04X}:{exc.subindex:02X}"
     hint = {
-        (GEN_INDEX, 2): "the frequency is at or above the trace's Nyquist limit (rate / 2)",
-        (TRACE_INDEX, 2): "the sample count is beyond the drive's trace buffer",
-        (TRACE_INDEX, 1): "the trace rate must divide the drive's servo rate",
+        (GENERATOR_INDEX, GeneratorSub.FREQUENCY_MHZ):
+            "the frequency is at or above the trace's Nyquist limit (rate / 2)",
+        (TRACE_INDEX, TraceSub.SAMPLE_COUNT): "the sample count is beyond the drive's trace buffer",
+        (TRACE_INDEX, TraceSub.RATE_HZ): "the trace rate must divide the drive's servo rate",
     }.get((exc.index, exc.subindex), exc.meaning)
     return SweepRefused(f"{link.description} refused {what} at {where}: abort "
                         f"0x{exc.code:08X} ({hint})")
@@ -137,21 +137,23 @@ def _refusal(link, exc: SdoAbortError, what: str) -> SweepRefused:
 def _run_point(link, f_hz: float, n: int, settle_s: float, amp_um_s: int, rate_hz: int,
                timeout_s: float) -> tuple[np.ndarray, np.ndarray]:
     try:
-        link.write_object(TRACE_INDEX, 2, n, U32)
-        link.write_object(GEN_INDEX, 1, amp_um_s, U32)
-        link.write_object(GEN_INDEX, 2, int(round(f_hz * 1000.0)), U32)
-        link.write_object(GEN_INDEX, 3, int(math.ceil(settle_s * 1000.0)), U16)
-        link.write_object(GEN_INDEX, 4, 1, U8)
+        link.write_object(TRACE_INDEX, TraceSub.SAMPLE_COUNT, n, U32)
+        link.write_object(GENERATOR_INDEX, GeneratorSub.AMPLITUDE_UM_S, amp_um_s, U32)
+        link.write_object(GENERATOR_INDEX, GeneratorSub.FREQUENCY_MHZ, int(round(f_hz * 1000.0)),
+                          U32)
+        link.write_object(GENERATOR_INDEX, GeneratorSub.SETTLE_MS,
+                          int(math.ceil(settle_s * 1000.0)), U16)
+        link.write_object(GENERATOR_INDEX, GeneratorSub.CONTROL, 1, U8)
     except SdoAbortError as exc:
         raise _refusal(link, exc, f"the sine at {f_hz:g} Hz") from None
     run_s = math.ceil(settle_s * 1000.0) / 1000.0 + n / rate_hz
     deadline = time.monotonic() + timeout_s + (0.0 if link.lockstep else 2.0 * run_s)
     link.advance(run_s)
     while True:
-        status = link.read_object(GEN_INDEX, 5, U8)
-        if status == 3:
+        status = link.read_object(GENERATOR_INDEX, GeneratorSub.STATUS, U8)
+        if status == GeneratorStatus.DONE:
             break
-        if status in (0, 4):
+        if status in (GeneratorStatus.IDLE, GeneratorStatus.ABORTED):
             sw = link.statusword()
             raise SweepRefused(
                 f"{link.description}: the sine at {f_hz:g} Hz ended {_STATUS[status]} before the "
@@ -160,18 +162,18 @@ def _run_point(link, f_hz: float, n: int, settle_s: float, amp_um_s: int, rate_h
             raise LinkError(f"{link.description}: the trace at {f_hz:g} Hz did not complete "
                             f"(generator status {_STATUS.get(status, status)})")
         link.advance(0.01)
-    link.write_object(TRACE_INDEX, 5, 0, U32)
+    link.write_object(TRACE_INDEX, TraceSub.READ_OFFSET, 0, U32)
     chunks = []
     got = 0
     while got < n:
-        data = link.upload_domain(TRACE_INDEX, 6)
-        if len(data) % SAMPLE_BYTES or not data:
+        data = link.upload_domain(TRACE_INDEX, TraceSub.DATA)
+        if len(data) % TRACE_SAMPLE_SIZE or not data:
             raise LinkError(f"{link.description}: trace upload of {len(data)} bytes is not a "
-                            f"whole number of {SAMPLE_BYTES}-byte samples")
+                            f"whole number of {TRACE_SAMPLE_SIZE}-byte samples")
         chunks.append(data)
-        got += len(data) // SAMPLE_BYTES
-    raw = np.frombuffer(b"".join(chunks), dtype="<i4").reshape(-1, 2)[:n]
-    return raw[:, 0].astype(float), raw[:, 1].astype(float)
+        got += len(data) // TRACE_SAMPLE_SIZE
+    samples = decode_trace_samples(b"".join(chunks))[:n]
+    return samples["cmd_vel_um_s"].astype(float), samples["act_vel_um_s"].astype(float)
 
 
 def sweep_over_canopen(link, cfg: SweepConfig = SweepConfig(),
@@ -186,7 +188,7 @@ def sweep_over_canopen(link, cfg: SweepConfig = SweepConfig(),
     """
     if rate_hz is not None:
         try:
-            link.write_object(TRACE_INDEX, 1, int(rate_hz), U32)
+            link.write_object(TRACE_INDEX, TraceSub.RATE_HZ, int(rate_hz), U32)
         except SdoAbortError as exc:
             raise SweepRefused(
                 f"{link.description} refused the trace rate {rate_hz} Hz (abort "
@@ -218,6 +220,6 @@ def sweep_over_canopen(link, cfg: SweepConfig = SweepConfig(),
                      f"  {math.degrees(np.angle(h[i])):7.1f} deg  ({n} samples)")
     wall = time.perf_counter() - wall0
     figures = {"wall_s": wall, "simulated_s": sim_s, "samples": samples,
-               "bytes_uploaded": samples * SAMPLE_BYTES, "trace_rate_hz": info.rate_hz,
+               "bytes_uploaded": samples * TRACE_SAMPLE_SIZE, "trace_rate_hz": info.rate_hz,
                "amplitude_um_s": amp_um_s, "feed_um_per_rev": feed}
     return Sweep(freqs, h, samples, sim_s), figures

@@ -13,18 +13,18 @@ import time
 import can
 import numpy as np
 
-from drive_emulator.log import decode_records
 from protocol.canbus import CanPort
 from protocol.cobid import heartbeat_cobid, nmt_cobid, sync_cobid
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
 from protocol.od import DataType
 from protocol.sdo import SdoClient
+from protocol.vendor import LOG_EMPTY_SEQ, decode_records
 from tools import interrupt
 from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profiles.profile import DriveProfile, ParamMap
 
 def _seq(raw: int) -> int:
-    return -1 if raw == 0xFFFF_FFFF else int(raw)
+    return -1 if raw == LOG_EMPTY_SEQ else int(raw)
 
 
 _DT = {

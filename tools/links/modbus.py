@@ -1,6 +1,6 @@
 """DriveLink over Modbus TCP (pymodbus's client): the same tuning session, a second way in.
 
-Register addresses come from ``drive_emulator.modbus_map`` (the drive's documented map), looked
+Register addresses come from ``protocol.vendor_modbus`` (the drive's documented map), looked
 up by the objects the drive profile names, so a profile change (another index) follows here as
 it does over CANopen. What the session needs, over registers:
 
@@ -28,15 +28,15 @@ import numpy as np
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
-from drive_emulator.log import decode_records
-from drive_emulator.modbus_map import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG_WINDOW_RECORDS,
-                                       RegisterDef, RegisterMap, Table, bytes_from_registers,
-                                       registers_from_value, value_from_registers)
+from protocol.vendor import LOG_EMPTY_SEQ, decode_records
+from protocol.vendor_modbus import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG_WINDOW_RECORDS,
+                                    RegisterDef, RegisterMap, Table, bytes_from_registers,
+                                    registers_from_value, value_from_registers)
 from tools import interrupt
 from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profiles.profile import DriveProfile, ParamMap
 
-_EMPTY_LOG = 0xFFFFFFFF  # newest/oldest seq of an empty log (0x2F10:03/04)
+_EMPTY_LOG = LOG_EMPTY_SEQ  # newest/oldest seq of an empty log (0x2F10:03/04)
 
 _EXCEPTION_NAMES = {
     1: "illegal function", 2: "illegal data address", 3: "illegal data value",

@@ -27,7 +27,7 @@ COLUMNS = (
     "act_trq_pct",
     "following_error_mm",
 )
-# Log-record field (drive_emulator.log.LOG_RECORD) behind each column, with the unit factor.
+# Log-record field (protocol.vendor.LOG_RECORD) behind each column, with the unit factor.
 _FIELDS = {
     "seq": ("seq", 1),
     "t_s": ("t_ms", 1e-3),

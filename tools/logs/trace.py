@@ -17,8 +17,7 @@ from typing import Iterator
 import can
 import numpy as np
 
-from drive_emulator.log import LOG_DTYPE, LOG_RECORD_SIZE, decode_records
-
+from protocol.vendor import LOG_DTYPE, LOG_INDEX, LOG_RECORD_SIZE, LogSub, decode_records
 from tools.errors import ToolsError
 
 TEXT_READERS = {
@@ -30,8 +29,7 @@ TEXT_READERS = {
 BINARY_READERS = {".blf": can.BLFReader}
 TRACE_SUFFIXES = tuple(TEXT_READERS) + tuple(BINARY_READERS)
 
-LOG_INDEX = 0x2F10
-LOG_RECORDS_SUB = 2
+LOG_RECORDS_SUB = LogSub.RECORDS
 
 
 class TraceError(ToolsError, ValueError):

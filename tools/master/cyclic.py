@@ -54,6 +54,7 @@ import numpy as np
 
 from firmware_py.pdff import PdffConfig, PdffController, PdffError
 from protocol.canbus import CanPort
+from protocol.cia402 import OpMode
 from protocol.cobid import (emcy_cobid, heartbeat_cobid, nmt_cobid, rpdo_cobid, sync_cobid,
                             tpdo_cobid)
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
@@ -61,6 +62,7 @@ from protocol.nmt import NmtCommand, NmtState, build_nmt
 from protocol.od import DataType
 from protocol.pdo import PDO_NOT_VALID, mapping_value
 from protocol.sdo import SdoClient
+from protocol.vendor import FEED_INDEX, POSITION_COUNTS_PER_REV
 from tools.errors import ToolsError
 from tools import interrupt
 from tools.model.simulate import Gains, SimResult, Trajectory
@@ -69,8 +71,8 @@ from tools.links.base import FAULT_STATES, DriveLost, state_name
 __all__ = ["CyclicCsvRuntime", "CycleStats", "CyclicError", "GainError", "BlockStopped",
            "DriveFault", "SetupError", "COUNTS_PER_REV", "MODE_CSV", "check_gains"]
 
-COUNTS_PER_REV = 1 << 20          # 0x6063 resolution (this drive's convention)
-MODE_CSV = 9
+COUNTS_PER_REV = POSITION_COUNTS_PER_REV   # 0x6063 resolution (this drive family's convention)
+MODE_CSV = int(OpMode.CSV)
 I32_MIN, I32_MAX = -(1 << 31), (1 << 31) - 1
 _TPDO_N = 4                       # TPDO4: 0x6063, free in the default mapping
 _RPDO_N = 3                       # RPDO3: 0x60FF, the default mapping
@@ -248,8 +250,8 @@ class CyclicCsvRuntime:
     # ------------------------------------------------------------------ set-up
     def _feed_constant(self) -> None:
         try:
-            feed = self._sdo.read(0x6092, 1, DataType.UNSIGNED32)
-            revs = self._sdo.read(0x6092, 2, DataType.UNSIGNED32)
+            feed = self._sdo.read(FEED_INDEX, 1, DataType.UNSIGNED32)
+            revs = self._sdo.read(FEED_INDEX, 2, DataType.UNSIGNED32)
         except SdoTimeoutError:
             self._lost = True
             raise DriveLost(f"no answer from {self.description} (SDO upload 0x6092 timed "

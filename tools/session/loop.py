@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from drive_emulator.log import LOG_DTYPE
+from protocol.vendor import LOG_DTYPE
 from firmware_py.autotuner import AutoTuner
 from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics

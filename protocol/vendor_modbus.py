@@ -1,8 +1,10 @@
-"""The Modbus register map of the emulated drive: one declarative table, docs generated from it.
+"""The Modbus register map of the drive family: one declarative table, docs generated from it.
 
-Every register is a view of one object-dictionary entry (index, subindex); the Modbus server
-(``drive_emulator.modbus_server``) reads and writes the drive's ObjectDictionary itself through
-these rows, so Modbus and SDO share one parameter store and one validation.
+Part of the manufacturer profile (``protocol.vendor``): every register is a view of one
+object-dictionary entry (index, subindex) of those objects. A drive serves it (the emulator's
+``drive_emulator.modbus_server`` reads and writes its ObjectDictionary through these rows, so
+Modbus and SDO share one parameter store and one validation) and a master reads it
+(``tools.links.modbus``). Only the table and the register encoding are here, no transport.
 
 Conventions (documented in docs/modbus.md, the CSV is ``docs/modbus_register_map.csv``):
 
@@ -14,7 +16,7 @@ Conventions (documented in docs/modbus.md, the CSV is ``docs/modbus_register_map
   or touches an unmapped address, gets exception 02.
 - The log window (input registers from ``LOG_WINDOW_ADDRESS``) is register 0 = number of records
   returned, then ``LOG_WINDOW_RECORDS`` records of 20 registers; each record's 40 bytes are the
-  register bytes in wire order (register j = bytes 2j, 2j+1 of ``drive_emulator.log.LOG_RECORD``).
+  register bytes in wire order (register j = bytes 2j, 2j+1 of ``protocol.vendor.LOG_RECORD``).
 """
 
 from __future__ import annotations
@@ -24,10 +26,10 @@ import io
 from dataclasses import dataclass
 from enum import Enum
 
+from protocol.errors import ProtocolError
 from protocol.od import DataType
-
-from drive_emulator.log import LOG_RECORD_SIZE
-from drive_emulator.params import MAX_TORQUE_SPEC, PARAMETERS
+from protocol.vendor import (LOG_INDEX, LOG_RECORD_SIZE, MAX_TORQUE_SPEC, PARAMETERS,
+                             STAGING_INDEX, TEST_RUN_INDEX, LogSub, StagingSub, TestRunSub)
 
 
 class Table(Enum):
@@ -37,7 +39,7 @@ class Table(Enum):
     INPUT = "input"  # FC 4 read
 
 
-class MapValueError(ValueError):
+class MapValueError(ProtocolError, ValueError):
     """Register contents that the object's data type cannot hold (the server answers 03)."""
 
 
@@ -87,7 +89,7 @@ def _words(data_type: DataType) -> int:
 
 def _row(table: Table, address: int, index: int, sub: int, dt: DataType, access: str,
          unit: str, name: str, description: str = "") -> RegisterDef:
-    return RegisterDef(table, address, index, sub, dt, _words(dt), access, unit, name,
+    return RegisterDef(table, address, int(index), int(sub), dt, _words(dt), access, unit, name,
                        description)
 
 
@@ -109,32 +111,36 @@ _PARAM_ROWS = tuple(
 #: The whole map. Addresses are PDU addresses (from 0).
 REGISTER_MAP: tuple[RegisterDef, ...] = _PARAM_ROWS + (
     # --- parameter staging (transactional apply) -----------------------------------------
-    _row(H, 100, 0x3FFF, 1, U8, "rw", "-", "stage mode",
+    _row(H, 100, STAGING_INDEX, StagingSub.STAGE_MODE, U8, "rw", "-", "stage mode",
          "1 = hold parameter writes until commit; reads return the staged values"),
-    _row(H, 101, 0x3FFF, 2, U8, "wo", "-", "commit",
+    _row(H, 101, STAGING_INDEX, StagingSub.COMMIT, U8, "wo", "-", "commit",
          "write 1: apply every held write at one servo-cycle boundary"),
-    _row(H, 102, 0x3FFF, 3, U8, "wo", "-", "discard", "write 1: drop the held writes"),
-    _row(H, 103, 0x3FFF, 4, U16, "ro", "-", "active parameter set",
+    _row(H, 102, STAGING_INDEX, StagingSub.DISCARD, U8, "wo", "-", "discard",
+         "write 1: drop the held writes"),
+    _row(H, 103, STAGING_INDEX, StagingSub.ACTIVE_SET, U16, "ro", "-", "active parameter set",
          "counter of applied parameter sets (the log's param_set)"),
     # --- CiA 402 control and the test run -------------------------------------------------
     _row(H, 200, 0x6040, 0, U16, "rw", "-", "controlword", "CiA 402 controlword"),
     _row(H, 201, 0x6060, 0, I8, "rw", "-", "modes of operation",
          "1 PP, 3 PV, 8 CSP, 9 CSV, 10 CST, -1 (0xFFFF) test run"),
-    _row(H, 202, 0x2E00, 1, U8, "rw", "-", "test run program",
+    _row(H, 202, TEST_RUN_INDEX, TestRunSub.PROGRAM, U8, "rw", "-", "test run program",
          "1 constant speed, 2 variable speed, 3 point-to-point steps"),
-    _row(H, 203, 0x2E00, 2, U32, "rw", "mm", "test run stroke"),
-    _row(H, 205, 0x2E00, 3, U32, "rw", "mm/s", "test run speed 1"),
-    _row(H, 207, 0x2E00, 4, U32, "rw", "mm/s", "test run speed 2"),
-    _row(H, 209, 0x2E00, 5, U32, "rw", "mm/s^2", "test run acceleration"),
-    _row(H, 211, 0x2E00, 6, U16, "rw", "ms", "test run dwell", "standstill at each end"),
-    _row(H, 212, 0x2E00, 7, U32, "rw", "mm", "test run step size"),
+    _row(H, 203, TEST_RUN_INDEX, TestRunSub.STROKE_MM, U32, "rw", "mm", "test run stroke"),
+    _row(H, 205, TEST_RUN_INDEX, TestRunSub.SPEED1_MM_S, U32, "rw", "mm/s", "test run speed 1"),
+    _row(H, 207, TEST_RUN_INDEX, TestRunSub.SPEED2_MM_S, U32, "rw", "mm/s", "test run speed 2"),
+    _row(H, 209, TEST_RUN_INDEX, TestRunSub.ACCEL_MM_S2, U32, "rw", "mm/s^2",
+         "test run acceleration"),
+    _row(H, 211, TEST_RUN_INDEX, TestRunSub.DWELL_MS, U16, "rw", "ms", "test run dwell",
+         "standstill at each end"),
+    _row(H, 212, TEST_RUN_INDEX, TestRunSub.STEP_MM, U32, "rw", "mm", "test run step size"),
     # --- log read position and settings ---------------------------------------------------
-    _row(H, 300, 0x2F10, 1, U32, "rw", "record", "log read seq",
+    _row(H, 300, LOG_INDEX, LogSub.READ_SEQ, U32, "rw", "record", "log read seq",
          "first sequence number the next log-window read returns; advances by the records "
          "returned"),
-    _row(H, 302, 0x2F10, 5, U16, "rw", "record", "log max records per read",
+    _row(H, 302, LOG_INDEX, LogSub.MAX_PER_READ, U16, "rw", "record", "log max records per read",
          "records per SDO DOMAIN read (a Modbus window read returns at most 6)"),
-    _row(H, 303, 0x2F10, 6, U16, "rw", "ms", "log period", "time between two log records"),
+    _row(H, 303, LOG_INDEX, LogSub.PERIOD_MS, U16, "rw", "ms", "log period",
+         "time between two log records"),
     # --- identity -------------------------------------------------------------------------
     _row(H, 400, 0x1018, 1, U32, "ro", "-", "vendor id"),
     _row(H, 402, 0x1018, 2, U32, "ro", "-", "product code"),
@@ -152,14 +158,15 @@ REGISTER_MAP: tuple[RegisterDef, ...] = _PARAM_ROWS + (
          "per mille of rated torque"),
     _row(IR, 8, 0x60F4, 0, I32, "ro", "um", "following error actual value",
          "command minus actual position"),
-    _row(IR, 10, 0x3FFF, 4, U16, "ro", "-", "active parameter set",
+    _row(IR, 10, STAGING_INDEX, StagingSub.ACTIVE_SET, U16, "ro", "-", "active parameter set",
          "counter of applied parameter sets"),
-    _row(IR, 11, 0x2F10, 3, U32, "ro", "record", "log newest seq",
+    _row(IR, 11, LOG_INDEX, LogSub.NEWEST_SEQ, U32, "ro", "record", "log newest seq",
          "0xFFFFFFFF while the log is empty"),
-    _row(IR, 13, 0x2F10, 4, U32, "ro", "record", "log oldest seq",
+    _row(IR, 13, LOG_INDEX, LogSub.OLDEST_SEQ, U32, "ro", "record", "log oldest seq",
          "0xFFFFFFFF while the log is empty"),
     _row(IR, 15, 0x603F, 0, U16, "ro", "-", "error code", "last fault code, 0 after reset"),
-    RegisterDef(IR, LOG_WINDOW_ADDRESS, 0x2F10, 2, DataType.DOMAIN, LOG_WINDOW_WORDS, "ro",
+    RegisterDef(IR, LOG_WINDOW_ADDRESS, LOG_INDEX, int(LogSub.RECORDS), DataType.DOMAIN,
+                LOG_WINDOW_WORDS, "ro",
                 "record", "log window",
                 f"register {LOG_WINDOW_ADDRESS} = records returned (0..{LOG_WINDOW_RECORDS}), "
                 f"then {LOG_WINDOW_RECORDS} x {LOG_RECORD_WORDS} registers of 40-byte records "
@@ -291,7 +298,7 @@ def register_map_markdown(rows: tuple[RegisterDef, ...] = REGISTER_MAP) -> str:
     return "\n".join(lines) + "\n"
 
 
-if __name__ == "__main__":  # python -m drive_emulator.modbus_map > docs/modbus_register_map.csv
+if __name__ == "__main__":  # python -m protocol.vendor_modbus > docs/modbus_register_map.csv
     import sys
 
     sys.stdout.write(register_map_markdown() if "--markdown" in sys.argv else register_map_csv())
