@@ -6,8 +6,9 @@
 the same dictionary; ``scope`` is the signal generator and trace (0x2F20, 0x2F30).
 """
 
-from drive_emulator.device import DeviceConfigError, DeviceError, DriveEmulator
+from drive_emulator.device import DriveEmulator
 from drive_emulator.dictionary import build_dictionary
+from drive_emulator.errors import DeviceConfigError, DeviceError, EmulatorError
 from drive_emulator.plant import Plant
 
-__all__ = ["DeviceConfigError", "DeviceError", "DriveEmulator", "Plant", "build_dictionary"]
+__all__ = ["DeviceConfigError", "DeviceError", "DriveEmulator", "EmulatorError", "Plant", "build_dictionary"]

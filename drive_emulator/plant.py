@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drive_emulator.errors import EmulatorError
 from drive_emulator.zhao import ZhaoParams
 
 
-class PlantError(ValueError):
+class PlantError(EmulatorError, ValueError):
     """A plant description that cannot be simulated; the message names the key."""
 
 

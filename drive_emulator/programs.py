@@ -22,12 +22,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from drive_emulator.errors import EmulatorError
+
 DEFAULT_ACCEL_MM_S2 = 1600.0
 #: program 2: where the speed sections start, as fractions of the stroke (see module doc)
 _VARIABLE_SPEED_STARTS = (0.0, 0.22, 0.42, 0.62, 0.82)
 
 
-class ProgramError(ValueError):
+class ProgramError(EmulatorError, ValueError):
     """A test-run configuration that cannot be run (one line naming the field)."""
 
 

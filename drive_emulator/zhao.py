@@ -60,12 +60,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drive_emulator.errors import EmulatorError
 from numerics.linalg import expm
 
 __all__ = ["ZhaoParams", "ZhaoDrive", "ZhaoModelError", "transfer_function", "frequency_response"]
 
 
-class ZhaoModelError(ValueError):
+class ZhaoModelError(EmulatorError, ValueError):
     """A zhao model parameter or step setting is out of its documented range."""
 
 
