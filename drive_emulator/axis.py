@@ -18,6 +18,12 @@ start of the cycle, so there is one cycle of computation delay as on a real driv
 6. every log period, one record into ``log``.
 
 Readouts are engineering units: mm, mm/s, % of rated torque.
+
+Why this file is longer than 600 lines: it holds one job, the servo cycle, and that cycle is a
+single hot loop (``ServoAxis._inner``) over coefficients precomputed beside it
+(``_build_plant_coefficients``, ``_apply_params``); splitting them apart would make a reader
+hop between files for one formula and cost the loop its local bindings. ``AxisBase`` is the
+interface the zhao axis shares.
 """
 
 from __future__ import annotations
@@ -27,6 +33,9 @@ from enum import IntEnum
 from typing import Callable
 
 import numpy as np
+
+from protocol.cia402 import OpMode
+from protocol.vendor import TEST_RUN_MODE, supported_drive_modes
 
 from drive_emulator.dynamics import continuous_matrices, discretise
 from drive_emulator.log import LogBuffer
@@ -52,7 +61,20 @@ class AxisBase:
     """What every simulated axis shares (ServoAxis, drive_emulator.zhao_axis.ZhaoAxis): time,
     mode and enable flags, the parameter set taken at the next step boundary, host targets,
     fault supervision settings, the log period and the stepping entry points. A subclass sets
-    the attributes these use in its __init__ and provides ``_advance(n)``."""
+    the attributes these use in its __init__ and provides ``_advance(n)``.
+
+    What the CANopen device asks of an axis beyond stepping it, so that it needs no knowledge
+    of the kind behind it: ``SUPPORTED_MODES`` (the 0x6060 values it runs),
+    ``supported_drive_modes`` (the 0x6502 value), ``servo_rate_hz``, and the signal
+    generator's sine (``start_sine``, ``stop_sine``, ``run_generator_steps``)."""
+
+    #: modes of operation (0x6060 values) this axis runs; a subclass narrows or widens it
+    SUPPORTED_MODES: tuple[int, ...] = ()
+
+    @property
+    def supported_drive_modes(self) -> int:
+        """0x6502 for ``SUPPORTED_MODES``."""
+        return supported_drive_modes(self.SUPPORTED_MODES)
 
     def _log_steps(self) -> int:
         return max(1, int(round(self.log_period_ms / 1000.0 / self.servo_dt_s)))
@@ -135,10 +157,14 @@ class AxisBase:
 class ServoAxis(AxisBase):
     """The drive's cascade control on the plant; usable alone: ``ServoAxis(plant).run(10.0)``."""
 
+    SUPPORTED_MODES = (int(OpMode.PP), int(OpMode.PV), int(OpMode.CSP), int(OpMode.CSV),
+                       int(OpMode.CST), TEST_RUN_MODE)
+
     def __init__(self, plant: Plant, params: DriveParams = DriveParams(),
                  seed: int | None = None, log_capacity: int = 10000) -> None:
         self.plant = plant
         self.params = params
+        self.servo_rate_hz = plant.drive.servo_rate_hz
         self.servo_dt_s = 1.0 / plant.drive.servo_rate_hz
         self.seed = plant.disturbance.seed if seed is None else seed
         self.log = LogBuffer(log_capacity)
@@ -342,6 +368,22 @@ class ServoAxis(AxisBase):
     @property
     def program_running(self) -> bool:
         return self._program is not None and not isinstance(self._program, StopProfile)
+
+    # ------------------------------------------------------------------ the generator's sine
+    def start_sine(self, amplitude_mm_s: float, freq_hz: float) -> None:
+        """Nothing to set up: the cascade takes the sine as its velocity command step by step
+        (``run_generator_steps``)."""
+
+    def stop_sine(self) -> None:
+        """Nothing to undo (see ``start_sine``); the caller sets the velocity target again."""
+
+    def run_generator_steps(self, n: int, offset_mm_s: float, sine_mm_s: Callable[[float], float],
+                            base_step: int) -> None:
+        """Run ``n`` steps with the command offset + the generator's sine at the middle of each
+        step (``sine_mm_s(step)``, steps counted from the generator start), held over the step."""
+        for j in range(n):
+            self.set_velocity_target(offset_mm_s + sine_mm_s(base_step + j + 0.5))
+            self._advance(1)
 
     def reset_state(self, motor_pos_mm: float = 0.0, motor_vel_mm_s: float = 0.0,
                     twist_mm: float = 0.0, load_vel_mm_s: float | None = None) -> None:

@@ -37,6 +37,8 @@ from typing import Callable
 
 import numpy as np
 
+from protocol.cia402 import OpMode
+
 from drive_emulator.axis import AT_STANDSTILL_ACT_VEL_MM_S, AxisBase, AxisMode
 from drive_emulator.log import LogBuffer
 from drive_emulator.params import DriveParams, validate_params
@@ -52,6 +54,9 @@ _NOISE_BLOCK = 8192
 
 class ZhaoAxis(AxisBase):
     """The zhao drive as an axis: ``ZhaoAxis(plant).run_steps(8000)`` simulates one second."""
+
+    #: a velocity-mode amplifier: PV and CSV only (0x6502 bits 2 and 8)
+    SUPPORTED_MODES = (int(OpMode.PV), int(OpMode.CSV))
 
     def __init__(self, plant: Plant, params: DriveParams = DriveParams(),
                  seed: int | None = None, log_capacity: int = 10000) -> None:
@@ -192,6 +197,12 @@ class ZhaoAxis(AxisBase):
         self._s = 0.0
         self._c = 0.0
         self._dirty = True
+
+    def run_generator_steps(self, n: int, offset_mm_s: float, sine_mm_s: Callable[[float], float],
+                            base_step: int) -> None:
+        """Run ``n`` steps; the axis adds its own sine (``start_sine``), exact between the steps,
+        to the velocity target (the offset), so the device's sample of it is not needed."""
+        self.run_steps(n)
 
     @property
     def sine_mm_s(self) -> float:

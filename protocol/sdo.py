@@ -15,6 +15,10 @@ Server decisions where CiA 301 leaves room (documented in docs/protocol.md):
   toggle bit abort 0x05030000.
 - A segmented download whose byte count differs from the indicated size
   gets 0x06070010; more bytes than MAX_SEGMENTED_BYTES get 0x05040005.
+
+Why server and client share one file of more than 600 lines: they are the two ends of the
+same four transfer state machines (expedited, segmented, block up and down) over the same
+frame formats and CRC, and a reader checks each step of one against the other.
 """
 
 from __future__ import annotations
