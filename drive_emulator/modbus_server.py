@@ -263,6 +263,13 @@ class _DriveContext(ModbusServerContext):
         self.old_simulator = True  # pymodbus: use this object's async_getValues/setValues
         self.simdevices = []
         self._devices = {unit_id: None}
+        self.device_failures = 0          # requests answered 04 after an unexpected exception
+        self.last_exception: BaseException | None = None     # the last of them, for diagnosis
+
+    def _failure(self, exc: BaseException) -> ExcCodes:
+        self.device_failures += 1
+        self.last_exception = exc
+        return ExcCodes.DEVICE_FAILURE
 
     def _check_unit(self, device_id: int) -> None:
         if device_id != self.unit_id:
@@ -277,8 +284,8 @@ class _DriveContext(ModbusServerContext):
             return self.registers.read(table, address, count)
         except RegisterAccessError as exc:
             return ExcCodes(exc.exception_code)
-        except Exception:  # noqa: BLE001 - never raise onto the bus
-            return ExcCodes.DEVICE_FAILURE
+        except Exception as exc:  # noqa: BLE001 - never raise onto the bus
+            return self._failure(exc)
 
     async def async_setValues(self, device_id, func_code, address, values):
         self._check_unit(device_id)
@@ -288,8 +295,8 @@ class _DriveContext(ModbusServerContext):
             self.registers.write(address, list(values))
         except RegisterAccessError as exc:
             return ExcCodes(exc.exception_code)
-        except Exception:  # noqa: BLE001 - never raise onto the bus
-            return ExcCodes.DEVICE_FAILURE
+        except Exception as exc:  # noqa: BLE001 - never raise onto the bus
+            return self._failure(exc)
         return None
 
     def device_ids(self):
