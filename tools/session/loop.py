@@ -1,19 +1,25 @@
 """The tuning session: the tuner of firmware_py tuning one drive through a DriveLink.
 
-This is the only place that wires a drive and the tuner together (with tools.link_* for the bus
-and the CLI commands for files and terminals). The steps, in order:
+This is the only place that wires a drive and the tuner together, over any DriveLink
+(tools.links: CANopen, Modbus; tools.emulated.simlink: an emulated axis in this process, no bus),
+so the loop that tunes a drive is the loop every evaluation measures. ``TuningSession.run``
+takes these steps, each a method below:
 
-1. snapshot every tuning parameter (the rollback point) to ``params_before.json`` first;
+1. ``_start``: snapshot every tuning parameter (the rollback point) to ``params_before.json``
+   first;
 2. start the chosen test-run program and enable the drive (CiA 402);
-3. read the drive's 100 ms log losslessly by sequence number and feed every record taken under
-   the current parameter set to the ``AutoTuner`` cycle; gaps are counted (``lost_records``);
-4. on ``update_ready``, apply the new set transactionally (stage, write, commit, read back);
-   any failure restores the snapshot and stops with a clear error;
-5. the guard: a window clearly worse than the best so far, or a drive fault, sends the drive
-   back to the best set seen and ends the session there;
-6. finish on done / max windows / Ctrl-C (roll back, or keep the best with keep_best), then one
-   validation window on the final set; a final set measured worse than the starting one is
-   never left on the axis: the snapshot is restored.
+3. ``_tune`` / ``_feed``: read the drive's 100 ms log losslessly by sequence number and feed
+   every record taken under the current parameter set to the ``AutoTuner`` cycle; gaps are
+   counted (``lost_records``); ``_on_window`` / ``_evaluate``: each evaluated window is an entry
+   of ``decisions.jsonl`` and may become the best so far;
+4. ``_apply_update``: on ``update_ready``, apply the new set transactionally (stage, write,
+   commit, read back); any failure restores the snapshot and stops with a clear error;
+5. ``_guard``: a window clearly worse than the best so far sends the drive back to the best
+   set seen and ends the session there; ``_recover_from_fault``: so does a drive fault;
+6. the ends: ``_keep_best`` on done / max windows, ``_interrupted`` on Ctrl-C (roll back, or
+   keep the best with keep_best); then ``_validate``: one validation window on the final set,
+   and a final set measured worse than the starting one is never left on the axis (the
+   snapshot is restored); ``_finish``: drive off, ``params_after.json``, the result record.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -44,6 +50,26 @@ from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
 VIOLENT_RATIO = 3.0  # while the inertia estimate moves: a window 3x worse than the best ...
 VIOLENT_MARGIN_MM_S = 20.0  # ... and at least 20 mm/s worse is violent
+
+
+def guard_limit(best_score: float, settled: bool, guard_ratio: float) -> float:
+    """The score [mm/s] above which a window ends the session, given the best score so far.
+
+    Settled inertia: ``guard_ratio`` x best + GUARD_MARGIN_MM_S. While the inertia estimate
+    still moves, only a violent window: VIOLENT_RATIO x best, and at least VIOLENT_MARGIN_MM_S
+    above it.
+    """
+    if settled:
+        return guard_ratio * best_score + GUARD_MARGIN_MM_S
+    return max(VIOLENT_RATIO * best_score, best_score + VIOLENT_MARGIN_MM_S)
+
+
+class _Best(NamedTuple):
+    """The best window so far: its score [mm/s], the raw set it ran on, its number."""
+
+    score: float
+    raw: dict[str, int]
+    window: int
 
 
 class SessionError(ToolsError):
@@ -162,6 +188,17 @@ class TuningSession:
         self._next_seq = 0
         self._log_fh = None
         self._log_writer = None
+        self._decisions_fh = None
+        # what one run finds out, step by step
+        self.status = "converged"
+        self.error: str | None = None
+        self.best: _Best | None = None
+        self.before: dict | None = None            # summary of the first window
+        self.before_cols: dict[str, np.ndarray] | None = None
+        self.after: dict | None = None             # summary of the validation window
+        self.after_cols: dict[str, np.ndarray] | None = None
+        self._prev_factor: float | None = None     # inertia factor of the decision before
+        self._window_recs: list[np.ndarray] = []   # records of the window being collected
 
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
@@ -253,7 +290,28 @@ class TuningSession:
 
     # -- the session ---------------------------------------------------------------------------
     def run(self) -> dict:
+        """The whole session (steps 1-6 of the module docstring); returns the result record."""
         t0 = time.monotonic()
+        tuner = self._start()
+        try:
+            self.link.start_program(self.opt.program)
+            self.link.enable()
+            self._tune(tuner)
+            self._keep_best()
+        except KeyboardInterrupt:
+            self._interrupted()
+            raise
+        except _DriveFault as exc:
+            self._recover_from_fault(exc)
+        except BaseException:
+            self._close_files()
+            raise
+        self._validate()
+        return self._finish(time.monotonic() - t0)
+
+    # -- step 1: snapshot and start ------------------------------------------------------------
+    def _start(self) -> AutoTuner:
+        """Snapshot the drive's set (params_before.json), open the files, make the tuner."""
         self.out.mkdir(parents=True, exist_ok=True)
         link = self.link
         start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
@@ -263,186 +321,204 @@ class TuningSession:
         self.start_raw = dict(start_raw)
         self.current_raw = dict(start_raw)
         self._counter = link.param_set_counter()
-        initial = TunerParams(**self._eng(start_raw))
-        tuner = AutoTuner(self.config, self.table, initial)
-        decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
+        self._decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
         self._open_log()
-        status = "converged"
-        error: str | None = None
-        best = None  # (score, raw, window index)
-        prev_factor = None  # inertia factor of the decision that set up this window
-        before = None
-        before_cols = None
-        window_cols: list[np.ndarray] = []
+        return AutoTuner(self.config, self.table, TunerParams(**self._eng(start_raw)))
+
+    # -- steps 3-5: the tuning loop --------------------------------------------------------------
+    def _tune(self, tuner: AutoTuner) -> None:
+        """Feed the drive's log to the tuner, poll by poll, until the session is finished."""
+        _, newest = self.link.log_bounds()
+        self._next_seq = newest + 1
+        tuner.inp.execute = True
+        tuner.cycle()
+        while True:
+            self.link.advance(self.opt.poll_s)
+            self._check_fault()
+            for rec in self._fetch():
+                if self._feed(tuner, rec):
+                    return
+            if tuner.out.windows_evaluated >= self.opt.max_windows:
+                self.status = "max_windows"
+                return
+
+    def _feed(self, tuner: AutoTuner, rec) -> bool:
+        """One log record into one tuner cycle; True when the session is finished."""
+        if int(rec["param_set"]) != (self._counter & 0xFFFF):
+            self.discarded_records += 1     # taken under the set before the last apply
+            return False
+        self._window_recs.append(rec)
+        inp = tuner.inp
+        inp.cmd_vel = float(rec["cmd_vel"])
+        inp.act_vel = float(rec["act_vel"])
+        inp.cmd_pos = float(rec["cmd_pos"])
+        inp.act_pos = float(rec["act_pos"])
+        inp.cmd_trq = float(rec["cmd_trq"])
+        inp.act_trq = float(rec["act_trq"])
+        evaluated = tuner.out.windows_evaluated
+        tuner.cycle()
+        out = tuner.out
+        if out.windows_evaluated != evaluated and self._on_window(tuner):
+            return True
+        if out.done:
+            self.status = "converged" if out.converged else "max_windows"
+            return True
+        if out.error:
+            self.status = "tuner_error"
+            self.error = f"the tuner stopped with error {out.error_id.name}"
+            return True
+        return out.windows_evaluated >= self.opt.max_windows and not out.busy
+
+    def _on_window(self, tuner: AutoTuner) -> bool:
+        """The tuner evaluated a window: record it, guard, apply its new set; True = guard fired."""
+        out = tuner.out
+        entry, s = self._evaluate(tuner)
+        why = self._guard(out, s)
+        if why is not None:
+            entry["guard"] = why
+            self.progress(self._progress_line(entry))
+            self.progress("guard: " + why)
+            self._write_entry(entry)
+            self._restore(self.best.raw, "the guard fired")
+            self.status = "guard"
+            return True
+        if out.update_ready:
+            self._apply_update(tuner, entry)
+        self.progress(self._progress_line(entry))
+        self._write_entry(entry)
+        return False
+
+    def _evaluate(self, tuner: AutoTuner) -> tuple[dict, float]:
+        """The window's entry and score; the first window is the 'before'; the best so far."""
+        out = tuner.out
+        m = tuner.last_metrics()
+        s = score(m)
+        wcols = records_to_columns(np.array(self._window_recs[-self.config.window_n:]))
+        self._window_recs = []
+        if self.before is None:
+            self.before = summarize(wcols, self.config)
+            self.before_cols = wcols
+        entry = self._window_entry(out, m, s)
+        self.inertia_estimate = float(out.params.inertia_ratio_pct)
+        if self.best is None or s < self.best.score:
+            self.best = _Best(s, dict(self.current_raw), int(out.windows_evaluated))
+        return entry, s
+
+    def _guard(self, out, s: float) -> str | None:
+        """Why the guard fires on a window of score ``s`` (None: it does not).
+
+        While the tuner still moves its inertia estimate, windows are expected to vary (each new
+        setting changes the real loop gain); the guard then fires only on a violent window.
+        Settled means: the decision that set up this window moved the inertia by at most
+        ``inertia_settle_tol``.
+        """
+        prev, d = self._prev_factor, out.decision
+        self._prev_factor = float(d.inertia_factor) if d is not None else None
+        settled = prev is not None and abs(prev - 1.0) <= self.settle_tol
+        limit = guard_limit(self.best.score, settled, self.opt.guard_ratio)
+        if out.windows_evaluated <= 1 or s <= limit:
+            return None
+        return (f"window MAE_vel {s:.2f} mm/s > {limit:.2f} mm/s (best {self.best.score:.2f} "
+                f"mm/s, inertia {'settled' if settled else 'still moving'}): back to the set of "
+                f"window {self.best.window}")
+
+    def _apply_update(self, tuner: AutoTuner, entry: dict) -> None:
+        """Write the tuner's new set (transactional); a refused set restores the snapshot."""
+        new_raw = self._raw_from_tuner(tuner.out.params)
+        entry["params_next"] = self._eng(new_raw)
+        entry["changed"] = {
+            k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
+            for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
         try:
-            link.start_program(self.opt.program)
-            link.enable()
-            _, newest = link.log_bounds()
-            self._next_seq = newest + 1
-            tuner.inp.execute = True
-            tuner.cycle()
-            finished = False
-            while not finished:
-                link.advance(self.opt.poll_s)
-                self._check_fault()
-                recs = self._fetch()
-                for rec in recs:
-                    if int(rec["param_set"]) != (self._counter & 0xFFFF):
-                        self.discarded_records += 1
-                        continue
-                    window_cols.append(rec)
-                    inp = tuner.inp
-                    inp.cmd_vel = float(rec["cmd_vel"])
-                    inp.act_vel = float(rec["act_vel"])
-                    inp.cmd_pos = float(rec["cmd_pos"])
-                    inp.act_pos = float(rec["act_pos"])
-                    inp.cmd_trq = float(rec["cmd_trq"])
-                    inp.act_trq = float(rec["act_trq"])
-                    evaluated = tuner.out.windows_evaluated
-                    tuner.cycle()
-                    out = tuner.out
-                    if out.windows_evaluated != evaluated:
-                        m = tuner.last_metrics()
-                        s = score(m)
-                        wcols = records_to_columns(np.array(window_cols[-self.config.window_n:]))
-                        window_cols = []
-                        if before is None:
-                            before = summarize(wcols, self.config)
-                            before_cols = wcols
-                        entry = self._window_entry(out, m, s)
-                        self.inertia_estimate = float(out.params.inertia_ratio_pct)
-                        if best is None or s < best[0]:
-                            best = (s, dict(self.current_raw), out.windows_evaluated)
-                        # While the tuner still moves its inertia estimate, windows are
-                        # expected to vary (each new setting changes the real loop gain); the
-                        # guard then fires only on a violent window.
-                        settled = (prev_factor is not None
-                                   and abs(prev_factor - 1.0) <= self.settle_tol)
-                        limit = (self.opt.guard_ratio * best[0] + GUARD_MARGIN_MM_S if settled
-                                 else max(VIOLENT_RATIO * best[0], best[0] + VIOLENT_MARGIN_MM_S))
-                        guard = out.windows_evaluated > 1 and s > limit
-                        d = out.decision
-                        prev_factor = float(d.inertia_factor) if d is not None else None
-                        if guard:
-                            entry["guard"] = (
-                                f"window MAE_vel {s:.2f} mm/s > {limit:.2f} mm/s (best "
-                                f"{best[0]:.2f} mm/s, inertia "
-                                f"{'settled' if settled else 'still moving'}): back to the set "
-                                f"of window {best[2]}")
-                            self.progress(self._progress_line(entry))
-                            self.progress("guard: " + entry["guard"])
-                            decisions_fh.write(json.dumps(entry) + "\n")
-                            decisions_fh.flush()
-                            self._restore(best[1], "the guard fired")
-                            status = "guard"
-                            finished = True
-                            break
-                        if out.update_ready:
-                            new_raw = self._raw_from_tuner(out.params)
-                            entry["params_next"] = self._eng(new_raw)
-                            entry["changed"] = {
-                                k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
-                                for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
-                            try:
-                                self._apply(new_raw)
-                            except ApplyError as exc:
-                                decisions_fh.write(json.dumps(entry) + "\n")
-                                self._restore(self.start_raw, str(exc))
-                                raise SessionError(
-                                    f"{exc}; the starting parameters were restored") from None
-                            tuner.inp.applied = True
-                            tuner.cycle()
-                            tuner.inp.applied = False
-                        self.progress(self._progress_line(entry))
-                        decisions_fh.write(json.dumps(entry) + "\n")
-                        decisions_fh.flush()
-                    if out.done:
-                        status = "converged" if out.converged else "max_windows"
-                        finished = True
-                        break
-                    if out.error:
-                        status = "tuner_error"
-                        error = f"the tuner stopped with error {out.error_id.name}"
-                        finished = True
-                        break
-                    if tuner.out.windows_evaluated >= self.opt.max_windows and not out.busy:
-                        finished = True
-                        break
-                if not finished and tuner.out.windows_evaluated >= self.opt.max_windows:
-                    status = "max_windows"
-                    finished = True
-            if status in ("converged", "max_windows") and self.opt.keep_best and best:
-                if best[1] != self.current_raw:
-                    self._restore(best[1], "keeping the best set")
-        except KeyboardInterrupt:
-            target = best[1] if (self.opt.keep_best and best) else self.start_raw
-            what = "the best set" if target is not self.start_raw else "the starting set"
-            self._restore(target, "interrupted")
-            self._finish_files(decisions_fh)
-            link.disable()
-            # What the drive holds now, read back from it (not what we think we wrote).
-            held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
-            atomic_write_json(self.out / "params_after.json", {
-                "drive": link.description, "profile": self.profile.path, "interrupted": True,
-                "restored": what, "engineering": self._eng(held), "raw": held})
-            self.progress(f"interrupted: {what} restored on the drive")
-            raise
-        except _DriveFault as exc:
-            status = "drive_fault"
-            error = f"the drive faulted (statusword 0x{exc.statusword:04X})"
-            link.fault_reset()
-            self._restore(best[1] if best else self.start_raw, error)
-            link.enable()
-        except DriveLost:
-            self._finish_files(decisions_fh)
-            raise
-        except BaseException:
-            self._finish_files(decisions_fh)
-            raise
-        # Validation window on the final set.
-        after = None
-        after_cols = None
-        if self.opt.validate and before is not None:
-            self.progress("validation window on the final set ...")
-            after_cols = self._collect_validation(self.config.window_n)
-            after = summarize(after_cols, self.config)
-            if score(_Ns(after)) > score(_Ns(before)) and self.current_raw != self.start_raw:
-                self._restore(self.start_raw, "validation")
-                status = "restored_start"
-                error = (f"the final set measured worse than the starting set "
-                         f"(MAE_vel {after['mae_vel']:.2f} > {before['mae_vel']:.2f} mm/s): "
-                         "the starting set was restored")
+            self._apply(new_raw)
+        except ApplyError as exc:
+            self._decisions_fh.write(json.dumps(entry) + "\n")
+            self._restore(self.start_raw, str(exc))
+            raise SessionError(f"{exc}; the starting parameters were restored") from None
+        tuner.inp.applied = True
+        tuner.cycle()
+        tuner.inp.applied = False
+
+    def _write_entry(self, entry: dict) -> None:
+        self._decisions_fh.write(json.dumps(entry) + "\n")
+        self._decisions_fh.flush()
+
+    # -- step 6: the ends ------------------------------------------------------------------------
+    def _keep_best(self) -> None:
+        """With keep_best, a session that ended normally goes back to its best measured set."""
+        if self.status in ("converged", "max_windows") and self.opt.keep_best and self.best:
+            if self.best.raw != self.current_raw:
+                self._restore(self.best.raw, "keeping the best set")
+
+    def _interrupted(self) -> None:
+        """Ctrl-C: roll back (to the best set with keep_best), drive off, params_after.json."""
+        link = self.link
+        keep = self.opt.keep_best and self.best is not None
+        what = "the best set" if keep else "the starting set"
+        self._restore(self.best.raw if keep else self.start_raw, "interrupted")
+        self._close_files()
         link.disable()
-        self._finish_files(decisions_fh)
+        # What the drive holds now, read back from it (not what we think we wrote).
+        held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        atomic_write_json(self.out / "params_after.json", {
+            "drive": link.description, "profile": self.profile.path, "interrupted": True,
+            "restored": what, "engineering": self._eng(held), "raw": held})
+        self.progress(f"interrupted: {what} restored on the drive")
+
+    def _recover_from_fault(self, exc: "_DriveFault") -> None:
+        """A drive fault: reset it, put the best set (or the snapshot) back, enable again."""
+        self.status = "drive_fault"
+        self.error = f"the drive faulted (statusword 0x{exc.statusword:04X})"
+        self.link.fault_reset()
+        self._restore(self.best.raw if self.best else self.start_raw, self.error)
+        self.link.enable()
+
+    def _validate(self) -> None:
+        """One window on the final set; worse than the starting set -> the snapshot goes back."""
+        if not (self.opt.validate and self.before is not None):
+            return
+        self.progress("validation window on the final set ...")
+        self.after_cols = self._collect_validation(self.config.window_n)
+        self.after = summarize(self.after_cols, self.config)
+        if score(_Ns(self.after)) > score(_Ns(self.before)) and self.current_raw != self.start_raw:
+            self._restore(self.start_raw, "validation")
+            self.status = "restored_start"
+            self.error = (f"the final set measured worse than the starting set "
+                          f"(MAE_vel {self.after['mae_vel']:.2f} > {self.before['mae_vel']:.2f} "
+                          "mm/s): the starting set was restored")
+
+    def _finish(self, seconds: float) -> dict:
+        """Drive off, files closed, params_after.json; the result record."""
+        self.link.disable()
+        self._close_files()
         params_after = self._eng(self.current_raw)
         atomic_write_json(self.out / "params_after.json", {
-            "drive": link.description, "profile": self.profile.path,
+            "drive": self.link.description, "profile": self.profile.path,
             "engineering": params_after, "raw": self.current_raw})
-        result = {
+        return {
             "name": self.opt.name,
             "program": self.opt.program,
             "windows": len(self.windows),
-            "converged": status == "converged",
-            "status": status,
-            "error": error,
+            "converged": self.status == "converged",
+            "status": self.status,
+            "error": self.error,
             "lost_records": int(self.lost_records),
             "discarded_records": int(self.discarded_records),
-            "before": before,
-            "after": after,
+            "before": self.before,
+            "after": self.after,
             "params_before": self._eng(self.start_raw),
             "params_after": params_after,
             "inertia_estimate_pct": (None if self.inertia_estimate is None
                                      else round(self.inertia_estimate, 1)),
             "true_inertia_ratio_pct": None,
-            "seconds": round(time.monotonic() - t0, 3),
+            "seconds": round(seconds, 3),
             "out_dir": str(self.out),
         }
-        self.before_cols = before_cols
-        self.after_cols = after_cols
-        return result
 
-    def _finish_files(self, decisions_fh) -> None:
-        decisions_fh.close()
+    def _close_files(self) -> None:
+        if self._decisions_fh is not None:
+            self._decisions_fh.close()
+            self._decisions_fh = None
         if self._log_fh is not None:
             self._log_fh.close()
             self._log_fh = None
