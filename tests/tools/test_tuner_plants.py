@@ -1,38 +1,50 @@
-"""The tuner with the emulated drive's [tuner] overrides, on plants of the calibration grid
-(tools.emulated.tuneprobe: the session's loop without a bus): it must improve MAE_vel on the factory
-set, never make a window worse than the factory set's, never fault, finish converged, and
-estimate the inertia ratio within 15 % (issue 5). About 25 s on this machine."""
-
-import math
+"""The shipped tuning session (tools.session.loop.TuningSession, guard and validation included)
+with the emulated drive's [tuner] overrides, on plants of the calibration grid, over SimLink
+(tools.emulated.evaluate: the emulated axis in this process, no bus). It must improve MAE_vel on
+the factory set, never measure a window worse than the factory set's, never fault, and estimate
+the inertia ratio within 15 % (issue 5); and end as the grid of docs/tuner.md says: converged,
+or - on the 1000 % / 175 Hz plant - stopped by the guard on the best window's set (the tuner's
+last window, at R1 with the right inertia, measured 3.95 mm/s against 1.56 at R4 / 150 %).
+About 15 s on this machine."""
 
 import pytest
 
 from firmware_py.config import TunerConfig
 from firmware_py.params import TunerParams
+from tools.emulated.evaluate import plant_with, run_sim_session, worst_mae_vel
 from tools.profiles.profile import DriveProfile
-from tools.emulated.tuneprobe import plant_with, simulate_session
 
 OVERRIDES = DriveProfile.default().tuner
 
-# (true inertia ratio %, resonance Hz, test-run program)
-PLANTS = [(90, 175, 1), (90, 175, 2), (50, 175, 1), (300, 400, 1), (1000, 175, 1)]
+# (true inertia ratio %, resonance Hz, test-run program, how the session ends)
+PLANTS = [(90, 175, "constant", "converged"), (90, 175, "variable", "converged"),
+          (50, 175, "constant", "converged"), (300, 400, "constant", "converged"),
+          (1000, 175, "constant", "guard")]
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("ratio, resonance, program", PLANTS)
-def test_tuner_improves_converges_and_estimates_inertia_within_15_percent(ratio, resonance,
-                                                                          program):
-    res = simulate_session(plant_with(ratio, resonance), program, OVERRIDES, max_windows=12)
-    assert not res["faulted"] and res["error_id"] == "NONE"
-    assert res["converged"]
+@pytest.mark.parametrize("ratio, resonance, program, status", PLANTS)
+def test_session_improves_never_worsens_and_estimates_inertia_within_15_percent(
+        ratio, resonance, program, status):
+    res = run_sim_session(plant_with(ratio, resonance), program, OVERRIDES, max_windows=12)
+    assert res["status"] == status, res["error"]
+    factory = res["decisions"][0]
+    assert factory["param_set"] == 0           # the first window ran on the factory set
     # improvement: at least 20 % lower MAE_vel than the factory set, on a fresh window
-    assert res["after_mae_vel"] < 0.8 * res["before_mae_vel"]
+    assert res["after"]["mae_vel"] < 0.8 * res["before"]["mae_vel"]
     # never destabilised by the tuner: no window worse than the factory set's
-    assert res["worst_mae_vel"] <= res["before_mae_vel"] * (1.0 + 1e-9)
-    assert math.isfinite(res["after_mae_vel"]) and res["after_zcr"] <= 0.10
-    assert abs(res["inertia_ratio_pct"] / ratio - 1.0) <= 0.15
-    final = TunerParams.from_dict(res["params_after"])
-    assert TunerConfig().limits.violations(final) == []
+    assert worst_mae_vel(res) <= factory["score"] * (1.0 + 1e-9)
+    assert res["after"]["zcr"] <= 0.10
+    assert abs(res["inertia_estimate_pct"] / ratio - 1.0) <= 0.15
+    left = TunerParams.from_dict(res["params_after"])
+    assert TunerConfig().limits.violations(left) == []
+    if status == "converged":
+        # the set left on the drive carries the estimate
+        assert abs(res["params_after"]["inertia_ratio_pct"] / ratio - 1.0) <= 0.15
+    else:
+        # the guard put back the set of the best window measured
+        best = min(res["decisions"], key=lambda d: d["score"])
+        assert res["params_after"] == best["params"]
 
 
 def test_emulated_drive_overrides_are_valid_tuner_config_fields():
