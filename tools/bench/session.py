@@ -1,4 +1,5 @@
-"""End-to-end figures over python-can's virtual bus: a whole session, SDO, log uploads."""
+"""End-to-end figures: a whole session over python-can's virtual bus and the same session over
+SimLink (the emulated axis in this process, no bus), SDO round trips, log uploads."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ import can
 
 from drive_emulator import DriveEmulator
 from protocol.od import DataType
+from tools.emulated.simlink import SimLink
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
 from tools.session.runner import run_canopen_session
-from tools.session.loop import SessionOptions
+from tools.session.loop import SessionOptions, TuningSession
 
 
 def _rig():
@@ -50,14 +52,25 @@ def run(quick: bool) -> dict:
         figures["session_windows"] = result["windows"]
     finally:
         _close(drive_bus, master_bus, emu)
+    # The same session over SimLink: the emulated axis at its full speed, no bus.
+    link = SimLink(seed=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        TuningSession(link, DriveProfile.default(), options, Path(tmp) / "s").run()
+        wall = time.perf_counter() - t0
+    figures["simlink_session_wall_s"] = round(wall, 2)
+    figures["simlink_session_sim_s_per_wall_s"] = link.axis.t_s / wall
     # SDO round trips and log uploads against the emulated drive.
     channel, drive_bus, master_bus, emu = _rig()
-    link = CanopenLink(master_bus, 1, DriveProfile.default(), lockstep=True)
+    # A long SDO timeout: the SYNCs of advance() are sent at once, and the drive answers the
+    # next request only after it has simulated them all (seconds for 200 s of drive time).
+    link = CanopenLink(master_bus, 1, DriveProfile.default(), lockstep=True, sdo_timeout_s=60.0)
     try:
         link.connect()
         link.start_program("constant")
         link.enable()
         link.advance(40.0 if quick else 200.0)     # 400 / 2000 records in the log
+        link.statusword()                          # waits until the drive has caught up
         n = 300 if quick else 2000
         t0 = time.perf_counter()
         for _ in range(n):
