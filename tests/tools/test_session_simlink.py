@@ -1,6 +1,7 @@
 """One session loop, two links: the same TuningSession over SimLink (the axis in this process)
 and over python-can's virtual bus against DriveEmulator in sync timing, with the same seed,
-measures the same windows, decides the same and leaves the same set - bit for bit.
+measures the same windows, decides the same and leaves the same set - bit for bit; and a drive
+fault ends both sessions the same way.
 
 Why they can be equal and not merely close: in sync timing the device's time moves only by
 SYNCs, each one communication cycle (0x1006 = 10 ms = 20 servo steps of 500 us) followed by its
@@ -27,15 +28,17 @@ from tools.session.runner import run_canopen_session
 OPTIONS = dict(name="twin", program="constant", window=300, max_windows=5)
 
 
-def _bus_session(out) -> dict:
+def _bus_session(out, overspeed_mm_s: float | None = None, **options) -> dict:
     channel = f"twin-{uuid.uuid4().hex}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
     emu = DriveEmulator(drive_bus, node_id=1, timing="sync", seed=1)
+    if overspeed_mm_s is not None:
+        emu.axis.set_overspeed_limit(overspeed_mm_s)
     emu.start()
     try:
         return run_canopen_session(master_bus, 1, DriveProfile.default(),
-                                   SessionOptions(**OPTIONS), out,
+                                   SessionOptions(**{**OPTIONS, **options}), out,
                                    interface_desc=f"virtual:{channel}", lockstep=True, quiet=True)
     finally:
         emu.stop()
@@ -65,5 +68,19 @@ def test_simlink_session_equals_the_virtual_bus_session_in_sync_timing(tmp_path)
                 "inertia_estimate_pct"):
         assert sim[key] == bus[key], key
     # the same records, to the last bit of every float32 written to log.csv
+    logs = [(tmp_path / side / "log.csv").read_bytes() for side in ("sim", "bus")]
+    assert logs[0] == logs[1]
+
+
+def test_simlink_drive_fault_ends_the_session_as_over_the_virtual_bus(tmp_path):
+    # an over-speed limit below the program's 400 mm/s: the drive faults in the first poll
+    link = SimLink(seed=1)
+    link.axis.set_overspeed_limit(100.0)
+    sim = TuningSession(link, DriveProfile.default(), SessionOptions(**OPTIONS),
+                        tmp_path / "sim").run()
+    bus = _bus_session(tmp_path / "bus", overspeed_mm_s=100.0)
+    assert sim["status"] == bus["status"] == "drive_fault"
+    assert sim["error"] == bus["error"]            # the same FAULT statusword
+    assert sim["params_after"] == bus["params_after"] == sim["params_before"]
     logs = [(tmp_path / side / "log.csv").read_bytes() for side in ("sim", "bus")]
     assert logs[0] == logs[1]

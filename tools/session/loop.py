@@ -149,7 +149,8 @@ def _metrics_dict(m) -> dict:
 
 
 class TuningSession:
-    """One tuning session on one drive; ``run()`` returns the scenario's JSON record."""
+    """One tuning session on one drive (one ``run()`` per instance; it returns the scenario's
+    JSON record)."""
 
     def __init__(
         self,
