@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-unit test-vcan bench clean
+.PHONY: demo test test-unit test-wheel test-vcan bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,12 +16,17 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/servotune demo
 
-# The whole suite: the tests on this machine, then the SocketCAN tests inside a VM.
-test: test-unit test-vcan
+# The whole suite: the tests on this machine, the installed wheel, then the SocketCAN tests
+# inside a VM.
+test: test-unit test-wheel test-vcan
 
 test-unit: $(STAMP)
 	bash .ci/install-mbpoll.sh
 	$(BIN)/python -m pytest -q
+
+# Builds the wheel, installs it (not editable) into a fresh venv and runs every subcommand.
+test-wheel:
+	SERVOTUNE_WHEEL_PYTHON=$(PYTHON) bash .ci/wheel-check.sh
 
 # Boots a real Linux kernel (qemu, virtme-ng), brings vcan0 up, runs the tests marked `vcan`.
 test-vcan: $(STAMP)

@@ -153,27 +153,37 @@ def test_default_table_is_package_data():
 
 def test_setuptools_build_copies_the_table_into_the_package(tmp_path):
     """Build the packages (setuptools build_py, as a wheel build does) from a copy of the
-    project and check the CSV lands inside the built `tables` package."""
+    project with pyproject's [tool.setuptools] package settings and check the CSV lands
+    inside the built `tables` package.
+
+    The settings are handed to setup() rather than read from pyproject.toml: the test's
+    setuptools is the virtualenv's (65.5 from `python -m venv`), older than the PEP 639
+    `license` string the project's metadata needs setuptools >= 77 for. The wheel itself is
+    built with the declared build backend by .ci/wheel-check.sh."""
+    import json
     import shutil
     import subprocess
     import sys
 
     root = Path(__file__).parents[2]
     pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    settings = pyproject["tool"]["setuptools"]
     src = tmp_path / "src"
     src.mkdir()
-    for name in ("pyproject.toml", "README.md"):
-        shutil.copy(root / name, src / name)
-    for pattern in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]:
+    for pattern in settings["packages"]["find"]["include"]:
         package = pattern.rstrip("*")
         if not (root / package).is_dir():
             continue
         shutil.copytree(root / package, src / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    setup = ("import json, sys; from setuptools import find_packages, setup; "
+             "setup(name='servotune', version='0', packages=find_packages(include=sys.argv[1]"
+             ".split(',')), package_data=json.loads(sys.argv[2]), script_args=sys.argv[3:])")
     out = tmp_path / "lib"
     proc = subprocess.run(
-        [sys.executable, "-c", "from setuptools import setup; setup()", "-q", "build_py",
-         "--build-lib", str(out)], cwd=src, capture_output=True, text=True, timeout=120)
+        [sys.executable, "-c", setup, ",".join(settings["packages"]["find"]["include"]),
+         json.dumps(settings["package-data"]), "-q", "build_py", "--build-lib", str(out)],
+        cwd=src, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     built = out / "tables" / "stiffness_400w.csv"
     assert built.read_text() == (root / "tables" / "stiffness_400w.csv").read_text()
