@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-unit test-wheel test-vcan bench clean
+.PHONY: demo test test-stages test-unit test-slow test-wheel test-vcan bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,13 +16,21 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/servotune demo
 
-# The whole suite: the tests on this machine, the installed wheel, then the SocketCAN tests
-# inside a VM.
-test: test-unit test-wheel test-vcan
+# The whole suite, in stages: each test is in exactly one (checked first); the unit tests
+# (`pytest` alone, at most 4 minutes), the tests marked slow (plant grids, whole sessions), the
+# installed wheel, then the SocketCAN tests inside a VM.
+test: test-stages test-unit test-slow test-wheel test-vcan
+
+test-stages: $(STAMP)
+	SERVOTUNE_PYTHON=$(CURDIR)/$(BIN)/python bash .ci/stages.sh check
 
 test-unit: $(STAMP)
 	bash .ci/install-mbpoll.sh
-	$(BIN)/python -m pytest -q
+	SERVOTUNE_PYTHON=$(CURDIR)/$(BIN)/python bash .ci/stages.sh unit
+
+test-slow: $(STAMP)
+	bash .ci/install-mbpoll.sh
+	SERVOTUNE_PYTHON=$(CURDIR)/$(BIN)/python bash .ci/stages.sh slow
 
 # Builds the wheel, installs it (not editable) into a fresh venv and runs every subcommand.
 test-wheel:

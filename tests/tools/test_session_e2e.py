@@ -78,6 +78,7 @@ def demo_result(tmp_path_factory):
     return json.loads(buf.getvalue()), out
 
 
+@pytest.mark.slow
 def test_demo_json_has_the_documented_schema(demo_result):
     doc, _ = demo_result
     assert [s["name"] for s in doc["scenarios"]] == ["constant", "variable"]
@@ -90,6 +91,7 @@ def test_demo_json_has_the_documented_schema(demo_result):
         assert s["params_before"]["spd_gain1"] == 75.0  # the paper's factory default (Table 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", [0, 1], ids=["constant", "variable"])
 def test_demo_scenario_improves_tracking_and_estimates_inertia(demo_result, index):
     doc, out = demo_result
@@ -106,6 +108,7 @@ def test_demo_scenario_improves_tracking_and_estimates_inertia(demo_result, inde
     _assert_session_folder(out / s["name"])
 
 
+@pytest.mark.slow
 def test_export_of_the_demo_trace_equals_the_session_log(demo_result, tmp_path):
     _, out = demo_result
     folder = out / "constant"
@@ -307,6 +310,7 @@ def _tune_plant(tmp_path, ratio, resonance):
     return result
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ratio,resonance", PLANTS,
                          ids=[f"J{int(r)}-f{int(f)}" for r, f in PLANTS])
 def test_session_improves_every_plant_and_estimates_its_inertia(tmp_path, ratio, resonance):
@@ -319,6 +323,7 @@ def test_session_improves_every_plant_and_estimates_its_inertia(tmp_path, ratio,
         assert abs(result["params_after"]["inertia_ratio_pct"] - ratio) <= 0.15 * ratio
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ratio,resonance", SOFT_PLANTS,
                          ids=[f"J{int(r)}-f{int(f)}" for r, f in SOFT_PLANTS])
 def test_session_never_leaves_a_good_plant_worse(tmp_path, ratio, resonance):
@@ -329,6 +334,7 @@ def test_session_never_leaves_a_good_plant_worse(tmp_path, ratio, resonance):
         assert result["after"]["mae_vel"] <= result["before"]["mae_vel"] + 0.5
 
 
+@pytest.mark.slow
 def test_log_overrun_costs_the_overwritten_records_and_the_session_goes_on(tmp_path):
     # A 1 ms log period fills the drive's 20,000-record ring in 20 s of drive time: after 25 s,
     # records 0..~4,999 are gone. The link reports the overrun; the session's fetch counts

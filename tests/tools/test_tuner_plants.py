@@ -18,6 +18,7 @@ OVERRIDES = DriveProfile.default().tuner
 PLANTS = [(90, 175, 1), (90, 175, 2), (50, 175, 1), (300, 400, 1), (1000, 175, 1)]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("ratio, resonance, program", PLANTS)
 def test_tuner_improves_converges_and_estimates_inertia_within_15_percent(ratio, resonance,

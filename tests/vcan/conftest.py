@@ -1,7 +1,7 @@
 """Fixtures for the tests marked ``vcan``: a real ``vcan0`` and peers in separate processes.
 
-Run them with ``pytest -m vcan tests/vcan`` (the project's default ``-m 'not vcan'`` leaves them
-out of ``make test-unit``). ``bash .ci/vcan/run-vcan-tests.sh`` boots a Linux kernel in a VM,
+Run them with ``pytest -m vcan tests/vcan`` (the project's default ``-m 'not vcan and not slow'``
+leaves them out of ``make test-unit``). ``bash .ci/vcan/run-vcan-tests.sh`` boots a Linux kernel in a VM,
 brings ``vcan0`` up and runs them there with ``SERVOTUNE_IN_VM=1``.
 
 - No ``/sys/class/net/vcan0``: a vcan test is skipped with the reason, except inside the VM
