@@ -291,7 +291,7 @@ def test_checker_finds_a_broken_arrow(path, source):
     ("tools/bench/fake.py", "from drive_emulator import DriveEmulator\n"),
     ("tools/emulated/fake.py", "import drive_emulator.axis\n"),
     ("tools/session/fake.py", "from firmware_py.autotuner import AutoTuner\nimport protocol\n"
-                              "import tables\nimport numerics\nfrom tools.errors import JobError\n"),
+                              "import tables\nimport numerics\nfrom tools import errors\n"),
     ("numerics/fake.py", "import numpy as np\nfrom numerics import expm\n"),
 ])
 def test_checker_accepts_an_arrow_on_the_map(path, source):
