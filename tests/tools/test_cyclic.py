@@ -9,7 +9,6 @@ commands are recomputed by firmware_py.pdff.pdff_reference from the positions in
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 import threading
 
@@ -35,14 +34,13 @@ FEED_UM = LEAD_MM * 1000.0
 SYNC_ID, TPDO4_ID, RPDO3_ID = 0x080, 0x480 + NODE, 0x400 + NODE
 MASTER_IDS = {0x000, 0x080, 0x200 + NODE, 0x300 + NODE, 0x400 + NODE, 0x500 + NODE, 0x600 + NODE}
 MODERATE = Gains(kp_per_s=40.0, kd=0.1, kaff_s=0.01)   # stable on the default plant
-_channels = itertools.count()
 
 
 class Rig:
     """An emulated drive, the runtime's bus and a listener bus on one fresh virtual channel."""
 
-    def __init__(self, timing: str = "sync", plant=None) -> None:
-        self.channel = f"cyclic-{next(_channels)}"
+    def __init__(self, channel: str, timing: str = "sync", plant=None) -> None:
+        self.channel = channel
         self.drive_bus = can.Bus(interface="virtual", channel=self.channel)
         self.emulator = DriveEmulator(self.drive_bus, node_id=NODE, timing=timing, plant=plant)
         self.master_bus = can.Bus(interface="virtual", channel=self.channel)
@@ -69,8 +67,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    r = Rig()
+def rig(new_channel):
+    r = Rig(new_channel("cyclic"))
     yield r
     r.close()
 
@@ -263,8 +261,8 @@ def test_drive_stopped_mid_run_raises_drive_lost_naming_node_and_interface(rig):
     assert rt.stats.tpdo_missing >= 5
 
 
-def test_periodic_mode_runs_every_cycle_against_a_realtime_drive():
-    r = Rig(timing="realtime")
+def test_periodic_mode_runs_every_cycle_against_a_realtime_drive(new_channel):
+    r = Rig(new_channel("cyclic"), timing="realtime")
     try:
         traj = move_345("m", 0.3, 0.1, dwell_s=0.05)
         with r.runtime(lockstep=False, lost_after_cycles=100) as rt:
@@ -342,9 +340,9 @@ def quantisation_bound_rad(params: ZhaoParams, load_kgm2: float, gains: Gains,
 
 
 @pytest.mark.parametrize("gains", [Gains(386.2, 2.046, 0.00278), Gains(310.3, 0.762, 0.0)])
-def test_zhao_loop_over_canopen_equals_run_on_drive_within_bus_quantisation(gains):
+def test_zhao_loop_over_canopen_equals_run_on_drive_within_bus_quantisation(gains, new_channel):
     params = ZhaoParams()
-    r = Rig(plant=zhao_plant(params, 0.0, ZHAO_LOAD_KGM2))
+    r = Rig(new_channel("cyclic"), plant=zhao_plant(params, 0.0, ZHAO_LOAD_KGM2))
     try:
         traj = move_345("m", 1.0, 0.15)
         with r.runtime() as rt:
@@ -380,8 +378,8 @@ def test_rpdo3_not_synchronous_is_mapped_for_the_run_and_restored_after(rig):
     ({"lead_mm": -1.0}, "lead_mm"),
     ({"lost_after_cycles": 0}, "lost_after_cycles"),
 ])
-def test_constructor_refuses_bad_settings_with_the_setting_named(kwargs, match):
-    bus = can.Bus(interface="virtual", channel=f"cyclic-bad-{next(_channels)}")
+def test_constructor_refuses_bad_settings_with_the_setting_named(kwargs, match, new_channel):
+    bus = can.Bus(interface="virtual", channel=new_channel("cyclic-bad"))
     try:
         with pytest.raises(CyclicError, match=match):
             CyclicCsvRuntime(bus, NODE, **kwargs)

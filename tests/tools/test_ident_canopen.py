@@ -7,7 +7,6 @@ its parameters, not from anything the sweep produced.
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 
@@ -28,7 +27,6 @@ from tools.model.tffit import true_groups
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
 
-_channels = itertools.count()
 NODE = 1
 
 
@@ -37,8 +35,8 @@ def zhao_plant(noise_radps: float = 0.05) -> Plant:
 
 
 class Rig:
-    def __init__(self, plant: Plant | None = None, seed: int = 5) -> None:
-        self.channel = f"ident-canopen-{next(_channels)}"
+    def __init__(self, channel: str, plant: Plant | None = None, seed: int = 5) -> None:
+        self.channel = channel
         self.drive_bus = can.Bus(interface="virtual", channel=self.channel)
         self.master_bus = can.Bus(interface="virtual", channel=self.channel,
                                   receive_own_messages=True)
@@ -58,15 +56,15 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    r = Rig()
+def rig(new_channel):
+    r = Rig(new_channel("ident-canopen"))
     yield r
     r.close()
 
 
 @pytest.fixture(scope="module")
-def zhao_identified(tmp_path_factory):
-    r = Rig(zhao_plant(0.05), seed=9)
+def zhao_identified(tmp_path_factory, new_channel):
+    r = Rig(new_channel("ident-canopen"), zhao_plant(0.05), seed=9)
     out = tmp_path_factory.mktemp("identify")
     try:
         ds, st = default_datasheet()
@@ -143,20 +141,16 @@ def test_trace_rate_that_does_not_divide_the_servo_rate_is_refused(rig):
         sweep_over_canopen(rig.link, SweepConfig(count=2), rate_hz=1999)
 
 
-def test_identify_command_with_f_max_above_nyquist_exits_2_and_names_the_limit(capsys):
-    channel = f"ident-cli-{next(_channels)}"
-    drive_bus = can.Bus(interface="virtual", channel=channel)
-    emulator = DriveEmulator(drive_bus, node_id=NODE, plant=zhao_plant(), timing="sync").start()
-    try:
-        rc = main(["identify", "-i", "virtual", "-c", channel, "--lockstep", "--f-max", "1500",
-                   "--quiet"])
-    finally:
-        emulator.stop()
-        drive_bus.shutdown()
+def test_identify_command_with_f_max_above_nyquist_exits_2_and_names_the_limit(
+        capsys, emulated_drive):
+    drive = emulated_drive("ident-cli", node_id=NODE, plant=zhao_plant(), timing="sync")
+    rc = main(["identify", "-i", "virtual", "-c", drive.channel, "--lockstep", "--f-max", "1500",
+               "--quiet"])
+    drive.emulator.stop()
     err = capsys.readouterr().err
     assert rc == 2
     assert "Nyquist limit 1000 Hz" in err and "Traceback" not in err
-    assert emulator.state.name != "OPERATION_ENABLED"      # switched off again
+    assert drive.emulator.state.name != "OPERATION_ENABLED"      # switched off again
 
 
 def test_identify_interrupted_mid_sweep_leaves_the_generator_stopped_and_the_drive_off(

@@ -3,20 +3,15 @@ CANopen on the emulated zhao drive, as a user runs it."""
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import subprocess
 import sys
 
-import can
 import pytest
 
-from drive_emulator import DriveEmulator
 from drive_emulator.plant import Plant
 from tools.cli import main
-
-_channels = itertools.count()
 
 
 @pytest.fixture(scope="module")
@@ -68,25 +63,15 @@ def test_demo_identify_writes_every_file_it_names(demo):
     assert json.loads((folder / "comparison.json").read_text())["comparison"] == doc["comparison"]
 
 
-def _zhao_emulator(channel: str, load: float = 1.5e-3) -> tuple[DriveEmulator, can.BusABC]:
-    bus = can.Bus(interface="virtual", channel=channel)
-    plant = Plant.from_dict({"model": {"kind": "zhao"}, "zhao": {"load_inertia_kgm2": load}})
-    return DriveEmulator(bus, node_id=2, plant=plant, timing="sync").start(), bus
-
-
-def test_validate_command_runs_the_sets_it_is_given_and_writes_the_comparison(demo, tmp_path,
-                                                                              capsys):
+def test_validate_command_runs_the_sets_it_is_given_and_writes_the_comparison(
+        demo, tmp_path, capsys, emulated_drive):
     _, folder = demo
     (tmp_path / "gains.json").write_text((folder / "gains.json").read_text())
-    channel = f"validate-cli-{next(_channels)}"
-    emulator, bus = _zhao_emulator(channel)
-    try:
-        rc = main(["validate", "-i", "virtual", "-c", channel, "-n", "2", "--lockstep",
-                   "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic",
-                   "--json", "-q"])
-    finally:
-        emulator.stop()
-        bus.shutdown()
+    plant = Plant.from_dict({"model": {"kind": "zhao"}, "zhao": {"load_inertia_kgm2": 1.5e-3}})
+    drive = emulated_drive("validate-cli", node_id=2, plant=plant, timing="sync")
+    rc = main(["validate", "-i", "virtual", "-c", drive.channel, "-n", "2", "--lockstep",
+               "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic",
+               "--json", "-q"])
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert [c["name"] for c in doc["comparison"]] == ["fibonacci", "heuristic"]

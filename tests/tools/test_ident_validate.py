@@ -7,14 +7,11 @@ Only directions are asserted (which set settles faster, tracks better), never ti
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 
-import can
 import numpy as np
 import pytest
 
-from drive_emulator import DriveEmulator
 from drive_emulator.plant import Plant
 from drive_emulator.zhao import ZhaoParams
 from tools.master.cyclic import CyclicCsvRuntime
@@ -25,31 +22,25 @@ from tools.model.simulate import Gains, move_345
 from tools.ident.validate import validate_over_canopen
 
 NODE = 4
-_channels = itertools.count()
 
 
 @pytest.fixture
-def make_runtime():
+def make_runtime(emulated_drive):
     made = []
 
     def make(plant=None, **kwargs):
-        channel = f"validate-{next(_channels)}"
-        dbus = can.Bus(interface="virtual", channel=channel)
-        mbus = can.Bus(interface="virtual", channel=channel)
-        lbus = can.Bus(interface="virtual", channel=channel)
-        emulator = DriveEmulator(dbus, node_id=NODE, timing="sync", plant=plant).start()
-        rt = CyclicCsvRuntime(mbus, NODE, interface_desc=f"virtual:{channel}", **kwargs)
-        made.append((rt, emulator, (lbus, mbus, dbus)))
+        drive = emulated_drive("validate", node_id=NODE, timing="sync", plant=plant, start=False)
+        mbus, lbus = drive.bus(), drive.bus()
+        drive.start()
+        rt = CyclicCsvRuntime(mbus, NODE, interface_desc=f"virtual:{drive.channel}", **kwargs)
+        made.append(rt)
         rt.setup()
-        return rt, emulator, lbus
+        return rt, drive.emulator, lbus
 
     yield make
-    for rt, emulator, buses in made:
+    for rt in made:          # before emulated_drive stops the drives
         rt.teardown()
         rt.close()
-        emulator.stop()
-        for bus in buses:
-            bus.shutdown()
 
 
 def _drain(bus) -> list[int]:
