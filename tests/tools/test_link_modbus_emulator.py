@@ -78,8 +78,13 @@ def test_test_run_over_modbus_logs_records_identical_to_the_sdo_read(links):
     assert state_name(modbus.statusword()) == "OPERATION ENABLED"
     modbus.start_program("constant")
     modbus.advance(1.3)
+    # The drive keeps logging in real time: the SDO read of the bounds falls between two
+    # Modbus reads, so its newest record lies between theirs.
     oldest, newest = modbus.log_bounds()
-    assert (oldest, newest) == canopen.log_bounds()
+    sdo_oldest, sdo_newest = canopen.log_bounds()
+    later_oldest, later_newest = modbus.log_bounds()
+    assert oldest == sdo_oldest == later_oldest
+    assert newest <= sdo_newest <= later_newest
     assert newest - oldest + 1 >= 10
     over_modbus = modbus.read_log(oldest, newest - oldest + 1)
     over_sdo = canopen.read_log(oldest, newest - oldest + 1)
