@@ -1,4 +1,5 @@
-"""Fixtures for the whole suite: fresh virtual CAN channels and emulated drives on them.
+"""Settings and fixtures for the whole suite: Hypothesis without deadlines, fresh virtual CAN
+channels and emulated drives on them.
 
 python-can's virtual channels belong to the whole process: two buses that name the same channel
 hear each other, whichever test opened them. Every test therefore takes its channel from
@@ -12,6 +13,13 @@ import itertools
 from collections.abc import Callable, Iterator
 
 import pytest
+from hypothesis import settings
+
+# No per-example deadline for any property test (most already said so one by one): timings
+# belong in benchmarks, not in assertions, and Hypothesis's 200 ms default failed a CANopen
+# format round trip at 305 ms on this 2-core machine at load 7.
+settings.register_profile("servotune", deadline=None)
+settings.load_profile("servotune")
 
 _channel_numbers = itertools.count()
 
