@@ -22,6 +22,7 @@ PLANTS = [(90, 175, "constant", "converged"), (90, 175, "variable", "converged")
           (1000, 175, "constant", "guard")]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("ratio, resonance, program, status", PLANTS)
 def test_session_improves_never_worsens_and_estimates_inertia_within_15_percent(
