@@ -36,8 +36,9 @@ def test_admissible_rejects_a_set_that_is_unstable_on_the_bare_motor():
     pl = plant()
     ku = ultimate_gain(pl, 0.001).ku_per_s
     g = Gains(1.1 * ku, 0.0, 0.0)
-    assert not admissible(pl, g, [3.0], TuneConfig(gain_margin=1.0))
-    assert admissible(pl, Gains(0.5 * ku, 0.0, 0.0), [1.0], TuneConfig(gain_margin=1.0))
+    stable_only = TuneConfig(gain_margin_db=0.0, phase_margin_deg=0.0)
+    assert not admissible(pl, g, [3.0], stable_only)
+    assert admissible(pl, Gains(0.5 * ku, 0.0, 0.0), [1.0], stable_only)
 
 
 def test_tune_rounds_in_papers_order_with_fibonacci_evaluation_counts():
