@@ -147,15 +147,23 @@ def test_optimize_command_writes_gains_with_three_sets(tmp_path, identified, cap
     on_disk = json.loads((tmp_path / "gains.json").read_text())
     assert on_disk["sets"] == out["sets"]
     assert (tmp_path / "tuning_rounds.png").stat().st_size > 1000
-    # the Fibonacci set is better than ZN on the model's own cost (what it minimised)
+    # on the model's own cost (what it minimised) the Fibonacci set beats the ZN rule's set
+    # scaled down until it keeps the same margins (ZN itself does not, so it is no rival)
     from tools.model.flow import gains_from_document
+    from tools.model.optimize import TuneConfig, admissible, margin_loads
     from tools.model.pipeline import default_trajectories
-    from tools.model.simulate import tracking_cost
+    from tools.model.simulate import Gains, tracking_cost
     plant, _ = load_model(tmp_path / "model.json")
     sets = gains_from_document(out)
     trajs = default_trajectories()
+    ratios = [1.0 + v / plant.rotor_inertia_kgm2 for v in margin_loads(trajs)]
+    zn = sets["ziegler_nichols"]
+    k = next(0.97 ** n for n in range(200)
+             if admissible(plant, Gains(zn.kp_per_s * 0.97 ** n, zn.kd * 0.97 ** n, 0.0), ratios,
+                           TuneConfig()))
+    assert k < 1.0
     assert tracking_cost(plant, sets["fibonacci"], trajs) < tracking_cost(
-        plant, sets["ziegler_nichols"], trajs)
+        plant, Gains(zn.kp_per_s * k, zn.kd * k, 0.0), trajs)
 
 
 def test_optimize_command_refuses_a_missing_model_with_exit_2(tmp_path, capsys):
@@ -178,3 +186,62 @@ def test_optimize_with_the_stroke_records_it_and_validate_rebuilds_the_same_set(
     # 10,000 mm through a 20 mm lead is 500 revolutions of the motor
     assert trajs[2].pos_rad[-1] == pytest.approx(500 * 2 * math.pi)
     assert main(["optimize", "--model", str(tmp_path / "model.json"), "--stroke", "-1"]) == 2
+
+
+def test_optimize_reports_the_margins_of_every_set_and_marks_the_baseline_that_misses_them(
+        tmp_path, identified, capsys):
+    from tools.model.margins import MarginSpec, margins
+    _, doc = identified
+    save_model(tmp_path / "model.json", doc)
+    assert main(["optimize", "--model", str(tmp_path / "model.json")]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    out = json.loads((tmp_path / "gains.json").read_text())
+    plant, _ = load_model(tmp_path / "model.json")
+    m = out["margins"]
+    assert m["required"] == {"gain_margin_db": 6.0, "phase_margin_deg": 30.0}
+    assert m["load_inertias_kgm2"][0] == 0.0 and len(m["load_inertias_kgm2"]) == 4
+    from tools.model.flow import gains_from_document
+    for name, g in gains_from_document(out).items():
+        entry = m["sets"][name]
+        worst = [margins(plant, g, 0.001, 1, 1.0 + load / plant.rotor_inertia_kgm2)
+                 for load in m["load_inertias_kgm2"]]
+        assert entry["gain_margin_db"] == pytest.approx(min(w.gain_margin_db for w in worst))
+        assert entry["phase_margin_deg"] == pytest.approx(min(w.phase_margin_deg for w in worst))
+        assert entry["meets"] == all(w.meets(MarginSpec()) for w in worst)
+    assert m["sets"]["fibonacci"]["meets"]
+    # Kp = 0.8 Ku keeps at most 1.9 dB of gain margin on the P-only loop: ZN misses 6 dB
+    assert not m["sets"]["ziegler_nichols"]["meets"]
+    rows = {line.split()[0]: line for line in printed if line.split()
+            and line.split()[0] in out["sets"]}
+    assert rows["fibonacci"].rstrip().endswith("yes")
+    assert "no" in rows["ziegler_nichols"].split()
+    assert f"{m['sets']['ziegler_nichols']['gain_margin_db']:.1f}" in rows["ziegler_nichols"]
+
+
+def test_optimize_warns_when_a_search_ends_on_its_bound(tmp_path, identified, capsys):
+    _, doc = identified
+    save_model(tmp_path / "model.json", doc)
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--kp-range", "1,40",
+                 "--json"]) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out)
+    assert out["tuning"]["on_bound"] == {"kp": "upper"}
+    warnings = [line for line in cap.err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "Kp" in warnings[0] and "upper end" in warnings[0]
+    assert out["warnings"] == [warnings[0].removeprefix("warning: ")]
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--json"]) == 0
+    cap = capsys.readouterr()
+    assert "kp" not in json.loads(cap.out)["tuning"]["on_bound"]
+
+
+def test_optimize_margin_options_set_the_requirement(tmp_path, identified, capsys):
+    _, doc = identified
+    save_model(tmp_path / "model.json", doc)
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--gain-margin", "10",
+                 "--phase-margin", "45", "--json", "-q"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    fib = out["margins"]["sets"]["fibonacci"]
+    assert out["margins"]["required"] == {"gain_margin_db": 10.0, "phase_margin_deg": 45.0}
+    assert fib["gain_margin_db"] >= 10.0 and fib["phase_margin_deg"] >= 45.0
+    assert main(["optimize", "--model", str(tmp_path / "model.json"), "--phase-margin",
+                 "200"]) == 2

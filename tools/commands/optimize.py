@@ -32,6 +32,11 @@ def add_tuning_arguments(p) -> None:
                    help="Kaff search range [ms] (default: 0,50)")
     g.add_argument("--passes", type=int, default=1,
                    help="repeat Kp, Kd, Kaff this many times (default: 1, as the seed)")
+    g.add_argument("--gain-margin", type=float, default=6.0, metavar="DB",
+                   help="gain margin the recommended set keeps on the identified model at every "
+                        "checked inertia [dB] (default: %(default)s)")
+    g.add_argument("--phase-margin", type=float, default=30.0, metavar="DEG",
+                   help="phase margin it keeps [deg] (default: %(default)s)")
     g.add_argument("--period-ms", type=float, default=1.0,
                    help="controller (SYNC) period [ms] (default: 1)")
     g.add_argument("--stroke", type=float, metavar="WEIGHT",
@@ -51,7 +56,8 @@ def tune_config(args):
     try:
         return TuneConfig(kp_range_per_s=args.kp_range, kd_range=args.kd_range,
                           kaff_range_s=(args.kaff_range[0] / 1e3, args.kaff_range[1] / 1e3),
-                          passes=args.passes, period_s=args.period_ms / 1e3)
+                          passes=args.passes, period_s=args.period_ms / 1e3,
+                          gain_margin_db=args.gain_margin, phase_margin_deg=args.phase_margin)
     except IdentError as exc:
         raise UserError(str(exc)) from None
 
@@ -77,9 +83,21 @@ def register(sub) -> None:
 
 
 def gains_lines(doc: dict) -> list[str]:
-    lines = [f"{'set':<16} {'Kp [1/s]':>9} {'Kd [-]':>7} {'Kaff [ms]':>9}"]
+    m = doc["margins"]
+    req = m["required"]
+    need = f"{req['gain_margin_db']:g} dB, {req['phase_margin_deg']:g} deg"
+    lines = [f"{'set':<16} {'Kp [1/s]':>9} {'Kd [-]':>7} {'Kaff [ms]':>9} {'GM [dB]':>8} "
+             f"{'PM [deg]':>8}  keeps {need}"]
     for name, s in doc["sets"].items():
-        lines.append(f"{name:<16} {s['kp_per_s']:9.1f} {s['kd']:7.3f} {s['kaff_s'] * 1e3:9.2f}")
+        sm = m["sets"][name]
+        verdict = "yes" if sm["meets"] else f"no ({sm['shortfall']})"
+        lines.append(f"{name:<16} {s['kp_per_s']:9.1f} {s['kd']:7.3f} {s['kaff_s'] * 1e3:9.2f} "
+                     f"{sm['gain_margin_db']:8.1f} {sm['phase_margin_deg']:8.1f}  {verdict}")
+    loads = m["load_inertias_kgm2"]
+    lines.append(f"margins: the worst on the identified model at the identification inertia and "
+                 f"the load inertias {min(loads[1:], default=0) * 1e3:.2f}e-3..{max(loads) * 1e3:.2f}e-3"
+                 f" kg m^2, sampled at {m['period_s'] * 1e3:g} ms with a {m['io_delay_cycles']}-cycle"
+                 " delay; only the fibonacci set is held to them, the others are baselines")
     t = doc["tuning"]
     lines.append(f"Fibonacci: {t['evaluations']} evaluations, cost {t['cost_rad2']:.3e} rad^2; "
                  f"Ziegler-Nichols: Ku {doc['ziegler_nichols']['ku_per_s']:.1f} /s, "
@@ -114,6 +132,8 @@ def run(args) -> int:
         doc = optimize_job(plant, out, cfg, trajectories=trajs, progress=progress)
     except IdentError as exc:
         raise UserError(str(exc)) from None
+    for w in doc["warnings"]:
+        print(f"warning: {w}", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(doc, indent=2))
     elif not args.quiet:

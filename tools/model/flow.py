@@ -2,8 +2,11 @@
 
 ``optimize_document`` runs the Fibonacci tuning (``optimize.tune``) on the identified model along
 the trajectories, finds the Ziegler-Nichols set on the same model (``zn``) and the heuristic
-tuner's set (``heuristic``), and returns the three gain sets with how they were found.
-``comparison_rows`` formats the validation table like the paper's section 5.3.
+tuner's set (``heuristic``), and returns the three gain sets with how they were found, the
+stability margins of each (``margins``; the baselines are reported even when they miss the
+requirement, only the Fibonacci set is held to it) and a warning for every search that ended on
+an end of its range. ``comparison_rows`` formats the validation table like the paper's section
+5.3.
 """
 
 from __future__ import annotations
@@ -13,12 +16,13 @@ import math
 import numpy as np
 
 from tools.model.heuristic import heuristic_gains
-from tools.model.optimize import TuneConfig, TuneResult, tune
+from tools.model.margins import LoopPlant, set_margins
+from tools.model.optimize import TuneConfig, TuneResult, margin_loads, tune
 from tools.model.pipeline import default_trajectories
 from tools.model.simulate import Gains, PlantModel, Trajectory, stroke
 from tools.model.zn import ultimate_gain, zn_pd
 
-__all__ = ["SET_NAMES", "mean_load", "optimize_document", "gains_from_document",
+__all__ = ["SET_NAMES", "mean_load", "optimize_document", "gains_from_document", "bound_warnings",
            "comparison_rows", "reduction_vs_zn", "reduction_text", "tuning_trajectories",
            "trajectories_from_document"]
 
@@ -58,6 +62,25 @@ def _g(g: Gains) -> dict:
     return {"kp_per_s": g.kp_per_s, "kd": g.kd, "kaff_s": g.kaff_s}
 
 
+_PARAMS = {"kp": ("Kp", "--kp-range", 1.0, " /s"), "kd": ("Kd", "--kd-range", 1.0, ""),
+           "kaff": ("Kaff", "--kaff-range", 1e3, " ms")}
+
+
+def bound_warnings(tuned: TuneResult, cfg: TuneConfig) -> list[str]:
+    """One sentence per search that ended on an end of its range."""
+    ranges = {"kp": tuned.kp_range_per_s, "kd": tuned.kd_range, "kaff": cfg.kaff_range_s}
+    values = {"kp": tuned.gains.kp_per_s, "kd": tuned.gains.kd, "kaff": tuned.gains.kaff_s}
+    out = []
+    for name, side in tuned.on_bound.items():
+        label, option, scale, unit = _PARAMS[name]
+        lo, hi = ranges[name]
+        out.append(f"the {label} search ended on the {side} end of its range ({values[name] * scale:.4g}"
+                   f" in {lo * scale:.4g}..{hi * scale:.4g}{unit}): the tracking cost was still "
+                   f"falling there, so the range chose {label}; widen {option} to let the cost "
+                   "and the margins decide")
+    return out
+
+
 def optimize_document(plant: PlantModel, cfg: TuneConfig = TuneConfig(),
                       trajectories: list[Trajectory] | None = None
                       ) -> tuple[dict, TuneResult]:
@@ -68,6 +91,11 @@ def optimize_document(plant: PlantModel, cfg: TuneConfig = TuneConfig(),
     zn = zn_pd(ult)
     load = mean_load(trajs)
     heur, heur_info = heuristic_gains(plant, load)
+    loads = margin_loads(trajs)
+    loops = [(v, LoopPlant(plant, cfg.period_s, cfg.io_delay_cycles,
+                           1.0 + v / plant.rotor_inertia_kgm2)) for v in loads]
+    sets = {"fibonacci": tuned.gains, "ziegler_nichols": zn, "heuristic": heur}
+    warnings = bound_warnings(tuned, cfg)
     doc = {
         "gains": {"kp": tuned.gains.kp_per_s, "kd": tuned.gains.kd, "kaff": tuned.gains.kaff_s,
                   "units": {"kp": "1/s", "kd": "-", "kaff": "s"}},
@@ -80,7 +108,14 @@ def optimize_document(plant: PlantModel, cfg: TuneConfig = TuneConfig(),
                                      "samples": int(t.pos_rad.size)} for t in trajs],
                    "rounds": [{"pass": r.pass_index, "parameter": r.parameter,
                                "evaluations": r.search.evaluations,
-                               "bracket": [r.search.lo, r.search.hi]} for r in tuned.rounds]},
+                               "bracket": [r.search.lo, r.search.hi]} for r in tuned.rounds],
+                   "on_bound": dict(tuned.on_bound)},
+        "margins": {"required": {"gain_margin_db": cfg.gain_margin_db,
+                                 "phase_margin_deg": cfg.phase_margin_deg},
+                    "period_s": cfg.period_s, "io_delay_cycles": cfg.io_delay_cycles,
+                    "load_inertias_kgm2": loads,
+                    "sets": {n: set_margins(loops, g, cfg.margin_spec) for n, g in sets.items()}},
+        "warnings": warnings,
         "ziegler_nichols": {"ku_per_s": ult.ku_per_s, "tu_s": ult.tu_s,
                             "rule": "Kp = 0.8 Ku, Kd = Kp Tu / 8, Kaff = 0"},
         "heuristic": heur_info,
