@@ -48,14 +48,19 @@ def test_demo_identify_fit_is_within_the_papers_bounds(demo):
     assert doc["fit.max_phase_err_deg"] < 6.0
 
 
-def test_tuned_set_beats_ziegler_nichols_on_the_emulator_over_canopen(demo):
+def test_tuned_set_settles_and_beats_the_baselines_where_they_keep_its_margins(demo):
     doc, _ = demo
     by = {c["name"]: c for c in doc["comparison"]}
-    fib, zn = by["fibonacci"], by["ziegler_nichols"]
+    fib, zn, heur = by["fibonacci"], by["ziegler_nichols"], by["heuristic"]
+    assert doc["unsettled"] == []
     assert fib["settling_ms"] < zn["settling_ms"]
     assert fib["overshoot_pct"] < zn["overshoot_pct"]
-    assert fib["tracking_mse"] < zn["tracking_mse"]
-    assert doc["reduction_vs_zn_pct"]["tracking_mse"] > 0
+    assert doc["reduction_vs_zn_pct"]["settling_ms"] > 0
+    # on tracking only against the baseline that keeps the margins too (ZN does not: with
+    # about twice the Kp it follows closer, error about v / Kp, on less than 6 dB)
+    assert doc["margins"]["sets"]["heuristic"]["meets"]
+    assert not doc["margins"]["sets"]["ziegler_nichols"]["meets"]
+    assert fib["tracking_mse"] < heur["tracking_mse"]
 
 
 def test_demo_identify_writes_every_file_it_names(demo):
@@ -108,3 +113,55 @@ def test_validate_command_refuses_a_model_file_given_as_gains(demo, capsys):
     assert main(["validate", "-i", "virtual", "-c", "unused", "--gains",
                  str(folder / "model.json")]) == 2
     assert "not a gains file" in capsys.readouterr().err
+
+
+def test_validate_command_fails_naming_a_set_that_does_not_settle(tmp_path, capsys):
+    from drive_emulator.zhao import ZhaoParams, transfer_function
+    from tools.model.simulate import PlantModel
+    from tools.model.zn import ultimate_gain
+
+    # P only at the ultimate gain of the bare drive's own model: a closed-loop pole on the
+    # unit circle, so the step response oscillates without decaying (it never settles)
+    num, den = transfer_function(ZhaoParams())
+    ku = ultimate_gain(PlantModel(tuple(num / den[0]), tuple(den / den[0]), 1e-3), 0.001).ku_per_s
+    doc = {"kind": "servotune.gains",
+           "sets": {"fibonacci": {"kp_per_s": ku, "kd": 0.0, "kaff_s": 0.0},
+                    "heuristic": {"kp_per_s": 20.0, "kd": 0.0, "kaff_s": 0.0}},
+           "tuning": {"period_s": 0.001,
+                      "trajectories": [{"name": "adept_0deg", "weight": 0.5},
+                                       {"name": "adept_30deg", "weight": 0.5}]}}
+    (tmp_path / "gains.json").write_text(json.dumps(doc))
+    channel = f"validate-cli-{next(_channels)}"
+    emulator, bus = _zhao_emulator(channel, load=0.0)
+    try:
+        rc = main(["validate", "-i", "virtual", "-c", channel, "-n", "2", "--lockstep",
+                   "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic",
+                   "-q"])
+    finally:
+        emulator.stop()
+        bus.shutdown()
+    assert rc == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1
+    assert "fibonacci" in err[0] and "did not settle" in err[0] and "heuristic" not in err[0]
+    saved = json.loads((tmp_path / "comparison.json").read_text())
+    assert saved["unsettled"] == ["fibonacci"]
+    assert math.isinf({c["name"]: c for c in saved["comparison"]}["fibonacci"]["settling_ms"])
+
+
+def test_demo_identify_on_the_cascade_plant_never_passes_a_set_that_does_not_settle(tmp_path):
+    # the default plant is not the zhao structure the model assumes; whatever the recommendation
+    # does there, the demo may end with exit 0 only if every set it validated settled
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "demo", "--scenario", "identify", "--plant",
+         "drive_emulator/default_plant.toml", "--json", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=240)
+    doc = json.loads(proc.stdout)
+    unsettled = [c["name"] for c in doc["comparison"] if not math.isfinite(c["settling_ms"])]
+    assert (proc.returncode == 0) == (not unsettled), proc.stderr
+    assert doc["unsettled"] == unsettled
+    if unsettled:
+        assert proc.returncode == 1
+        last = proc.stderr.strip().splitlines()[-1]
+        assert "did not settle" in last and all(f"set {n} " in last for n in unsettled)
+    assert doc["margins"]["sets"]["fibonacci"]["meets"]

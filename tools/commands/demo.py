@@ -114,6 +114,7 @@ def run_identify(args) -> int:
     from tools.model import IdentError
     from tools.model.flow import comparison_rows, gains_from_document, reduction_text
     from tools.ident.jobs import identify_job, optimize_job, validate_job
+    from tools.ident.validate import unsettled_message
     from tools.model.document import default_datasheet
     from tools.model.pipeline import SweepConfig
     from tools.model.simulate import PlantModel
@@ -185,6 +186,9 @@ def run_identify(args) -> int:
         "physical": ident["physical"],
         "sweep": ident["sweep"],
         "sets": gains["sets"],
+        "margins": gains["margins"],
+        "warnings": gains["warnings"],
+        "unsettled": val["unsettled"],
         "ziegler_nichols": gains["ziegler_nichols"],
         "heuristic": gains["heuristic"],
         "tuning": gains["tuning"],
@@ -193,8 +197,13 @@ def run_identify(args) -> int:
         "validation_load_inertia_kgm2": load,
         "files": ident["files"] + gains["files"] + val["files"],
     }
+    failure = unsettled_message(val["comparison"], val["step_rad"], val["settle_s"])
+    for w in gains["warnings"]:
+        print(f"warning: {w}", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(doc, indent=2))
+        if failure is not None:
+            raise JobError(f"scenario identify: {failure}")
         return 0
     print()
     print("\n".join(summary_lines(ident)))
@@ -204,8 +213,11 @@ def run_identify(args) -> int:
     print(f"on the emulated drive with the load mounted ({load * 1e3:.2f}e-3 kg m^2), over "
           "CANopen, CSV at the 1 ms SYNC:")
     print("\n".join(comparison_rows(val["comparison"])))
-    print(reduction_text(val["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
+    if failure is None:
+        print(reduction_text(val["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
     print(f"\nmodel, gains, comparison and plots: {out}")
+    if failure is not None:
+        raise JobError(f"scenario identify: {failure}")
     return 0
 
 

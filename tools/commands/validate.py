@@ -79,6 +79,7 @@ def run(args) -> int:
     from tools.model import IdentError
     from tools.model.flow import comparison_rows, reduction_text
     from tools.ident.jobs import validate_job
+    from tools.ident.validate import unsettled_message
     from tools.links.base import LinkError
 
     from tools.model.flow import trajectories_from_document
@@ -111,11 +112,14 @@ def run(args) -> int:
         raise JobError(str(exc)) from None
     finally:
         bus.shutdown()
+    failure = unsettled_message(doc["comparison"], args.step, args.settle)
     if args.json:
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
         print("\n".join(comparison_rows(doc["comparison"])))
-        if doc["reduction_vs_zn_pct"]:
+        if doc["reduction_vs_zn_pct"] and failure is None:
             print(reduction_text(doc["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
         print(f"\ncomparison and step plot: {out}")
+    if failure is not None:
+        raise JobError(failure)
     return 0

@@ -6,7 +6,8 @@ identify   sweep with the drive's generator and trace -> model.json, bode.png
 optimize   Fibonacci tuning + Ziegler-Nichols + heuristic on model.json -> gains.json,
            tuning_rounds.png
 validate   the gain sets on the drive over CANopen at the SYNC period (tools.master.cyclic): step
-           response and tracking cost -> comparison.json, step_responses.png
+           response and tracking cost -> comparison.json, step_responses.png; the sets that did
+           not settle are listed in it (``unsettled``), and the commands fail on them
 
 The drive is left as found: the generator is stopped and the power stage switched off after the
 sweep, also when the sweep fails or is interrupted.
@@ -103,7 +104,7 @@ def validate_job(bus, node_id: int, out_dir: Path, gain_sets: dict, *, interface
     from tools.master.cyclic import CyclicCsvRuntime
     from tools.model.flow import reduction_vs_zn
     from tools.model.pipeline import default_trajectories
-    from tools.ident.validate import validate_over_canopen
+    from tools.ident.validate import unsettled, validate_over_canopen
 
     out_dir.mkdir(parents=True, exist_ok=True)
     trajs = trajectories if trajectories is not None else default_trajectories(period_s)
@@ -119,6 +120,7 @@ def validate_job(bus, node_id: int, out_dir: Path, gain_sets: dict, *, interface
         progress(f"{c['name']}: settling {c['settling_ms']:.1f} ms, overshoot "
                  f"{c['overshoot_pct']:.1f} %, tracking MSE {c['tracking_mse']:.3e} rad^2")
     doc = {"kind": "servotune.validation", "comparison": comparison,
+           "unsettled": unsettled(comparison),
            "reduction_vs_zn_pct": reduction_vs_zn(comparison),
            "step_rad": step_rad, "settle_s": settle_s, "period_s": period_s,
            "trajectories": [t.name for t in trajs],

@@ -16,6 +16,11 @@ drive's plant has (``[zhao] load_inertia_kgm2`` for the zhao plant).
 
 The result has the entries of ``pipeline.run_offline``'s comparison:
 ``{name, settling_ms, overshoot_pct, tracking_mse, kp_per_s, kd, kaff_s}``.
+
+A set whose step response is still outside the 2 % band at the end of the hold did not settle
+(``settling_ms`` is +inf): a sustained oscillation or a loop too slow for the hold. Such a set is
+not fit to use, whatever its tracking figure; ``unsettled_message`` says so in one line, and the
+commands turn it into a failed job.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from tools.master.cyclic import CyclicCsvRuntime, check_gains
 from tools.model import IdentError
 from tools.model.simulate import Gains, SimResult, Trajectory, step_metrics, step_trajectory
 
-__all__ = ["validate_over_canopen"]
+__all__ = ["validate_over_canopen", "unsettled", "unsettled_message"]
 
 
 def validate_over_canopen(runtime: CyclicCsvRuntime, gain_sets: dict[str, Gains],
@@ -77,3 +82,21 @@ def validate_over_canopen(runtime: CyclicCsvRuntime, gain_sets: dict[str, Gains]
         from tools.model import plots
         plots.step_responses(plot_path, got, step_rad)
     return out
+
+
+def unsettled(comparison: list[dict]) -> list[str]:
+    """The names of the sets that did not settle, in the order they ran."""
+    return [c["name"] for c in comparison if not math.isfinite(c["settling_ms"])]
+
+
+def unsettled_message(comparison: list[dict], step_rad: float, settle_s: float) -> str | None:
+    """One line naming every set that did not settle, or None when all did."""
+    by = {c["name"]: c for c in comparison}
+    names = unsettled(comparison)
+    if not names:
+        return None
+    what = "; ".join(f"set {n} (Kp {by[n]['kp_per_s']:.1f} /s, Kd {by[n]['kd']:.3f}, Kaff "
+                     f"{by[n]['kaff_s'] * 1e3:.2f} ms, overshoot {by[n]['overshoot_pct']:.1f} %)"
+                     for n in names)
+    return (f"{what} did not settle: still outside the 2 % band {settle_s:g} s after the "
+            f"{step_rad:g} rad step; do not use {'it' if len(names) == 1 else 'them'} on this axis")
