@@ -71,7 +71,10 @@ def register(sub) -> None:
             "acceleration feed-forward position controller along 3-4-5 point-to-point moves with "
             "a varying load inertia, and minimise the weighted mean-square following error "
             "(Zhao et al. 2015, eq. 18) by Fibonacci search of Kp, then Kd, then Kaff. Also gives the "
-            "Ziegler-Nichols set found on the same model and the heuristic tuner's set. Writes "
+            "Ziegler-Nichols set found on the same model and the heuristic tuner's set. The tuned set "
+            "must keep --gain-margin and --phase-margin on the identified model (sampled loop, "
+            "one-cycle delay) at the bare and the loaded inertia; every set's margins are "
+            "printed, and a search that ends on its range is warned about. Writes "
             "gains.json (input of `servotune validate`) and tuning_rounds.png."))
     p.add_argument("--model", type=Path, required=True, help="model.json from servotune identify")
     add_tuning_arguments(p)

@@ -30,8 +30,9 @@ def register(sub) -> None:
             "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 %% "
             "settling time, overshoot) and the tracking error along the tuning moves (Zhao et al. 2015, "
             "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (Zhao et al. 2015, section 5.3), writes comparison.json "
-            "and step_responses.png (like its Fig. 12). The axis moves: give it room (each set "
-            "moves it by about 1.6 rad)."))
+            "and step_responses.png (like its Fig. 12). A set that does not settle within --settle "
+            "after the step fails the command (exit 1, one line naming it). The axis moves: give "
+            "it room (each set moves it by about 1.6 rad)."))
     add_bus_arguments(p)
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (emulator --timing sync); otherwise "
