@@ -30,8 +30,9 @@ def register(sub) -> None:
             "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 %% "
             "settling time, overshoot) and the tracking error along the tuning moves (Zhao et al. 2015, "
             "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (Zhao et al. 2015, section 5.3), writes comparison.json "
-            "and step_responses.png (like its Fig. 12). The axis moves: give it room (each set "
-            "moves it by about 1.6 rad)."))
+            "and step_responses.png (like its Fig. 12). A set that does not settle within --settle "
+            "after the step fails the command (exit 1, one line naming it). The axis moves: give "
+            "it room (each set moves it by about 1.6 rad)."))
     add_bus_arguments(p)
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (emulator --timing sync); otherwise "
@@ -79,6 +80,7 @@ def run(args) -> int:
     from tools.model import IdentError
     from tools.model.flow import comparison_rows, reduction_text
     from tools.ident.jobs import validate_job
+    from tools.ident.validate import unsettled_message
     from tools.links.base import LinkError
 
     from tools.model.flow import trajectories_from_document
@@ -111,11 +113,14 @@ def run(args) -> int:
         raise JobError(str(exc)) from None
     finally:
         bus.shutdown()
+    failure = unsettled_message(doc["comparison"], args.step, args.settle)
     if args.json:
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
         print("\n".join(comparison_rows(doc["comparison"])))
-        if doc["reduction_vs_zn_pct"]:
+        if doc["reduction_vs_zn_pct"] and failure is None:
             print(reduction_text(doc["reduction_vs_zn_pct"]) + " (Zhao et al. 2015: >= 50 % on tracking)")
         print(f"\ncomparison and step plot: {out}")
+    if failure is not None:
+        raise JobError(failure)
     return 0
