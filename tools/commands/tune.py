@@ -102,6 +102,11 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
                           poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
 
 
+# The words a boolean --tuner field accepts (lower case; the input is folded to lower case).
+BOOL_WORDS = {"true": True, "false": False, "1": True, "0": False, "yes": True, "no": False,
+              "on": True, "off": False}
+
+
 def parse_tuner_overrides(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings -> TunerConfig overrides, typed like the field's default."""
     import dataclasses
@@ -117,6 +122,14 @@ def parse_tuner_overrides(items: list[str]) -> dict:
             known = ", ".join(n for n in defaults if n != "limits")
             raise UserError(f"--tuner {item!r}: expected FIELD=VALUE with FIELD one of {known}")
         kind = type(defaults[name]) if defaults[name] is not None else int
+        if kind is bool:
+            # bool("false") is True: a boolean field takes only the words below.
+            word = text.strip().lower()
+            if word not in BOOL_WORDS:
+                raise UserError(f"--tuner {item!r}: {name} is true or false (accepted: "
+                                f"{', '.join(BOOL_WORDS)})")
+            out[name] = BOOL_WORDS[word]
+            continue
         try:
             out[name] = text.strip() if kind is str else kind(text)
         except ValueError:
