@@ -83,3 +83,102 @@ def test_tune_with_a_bad_tuner_boolean_exits_2_before_touching_the_bus(tmp_path,
     assert code == 2
     line = _one_error_line(capsys.readouterr().err, "tune")
     assert "inertia_first" in line and "maybe" in line
+
+
+# ---- item 16: short bus options everywhere, and every README command line parses -------------
+
+def test_emulate_takes_the_short_bus_options_of_the_readme():
+    args = build_parser().parse_args(["emulate", "-i", "socketcan", "-c", "vcan0", "-n", "1"])
+    assert (args.interface, args.channel, args.node_id) == ("socketcan", "vcan0", 1)
+
+
+@pytest.mark.parametrize("command", ["tune", "emulate", "export", "identify", "validate", "eds"])
+def test_every_command_with_a_node_id_takes_n(command):
+    parser = build_parser()
+    sub = _subparsers(parser)[command]
+    opts = sub._option_string_actions
+    assert opts["-n"] is opts["--node-id"]
+    if "--interface" in opts:
+        assert opts["-i"] is opts["--interface"] and opts["-c"] is opts["--channel"]
+
+
+def _subparsers(parser) -> dict:
+    import argparse
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return action.choices
+
+
+def _readme_command_lines() -> list[str]:
+    """Every `servotune ...` command line of README.md: in shell blocks, after a `$ ` prompt,
+    and in inline code spans; comments and shell around it stripped."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    found: list[str] = []
+
+    def take(line: str) -> None:
+        line = line.replace('"$(command -v servotune)"', "servotune")
+        line = re.sub(r"(^|\s)#.*$", "", line)           # a shell comment
+        m = re.search(r"(?:^|[\s&;]|\.\.\.)(servotune\s.*)$", line)
+        if m:
+            cmd = re.split(r"\s(?:&&|\|\|?|;|>|&)\s?", m.group(1))[0]
+            found.append(cmd.strip())
+
+    in_block, shell = False, False
+    pending = ""
+    for raw in text.splitlines():
+        if raw.lstrip().startswith("```"):
+            in_block = not in_block
+            shell = in_block and raw.strip()[3:] in ("sh", "bash", "shell", "console")
+            continue
+        if in_block:
+            line = pending + raw.strip()
+            if line.endswith("\\"):
+                pending = line[:-1] + " "
+                continue
+            pending = ""
+            if shell:
+                take(line)
+            elif line.startswith("$ "):
+                take(line[2:])
+        else:
+            for span in re.findall(r"`([^`]+)`", raw):
+                if span.startswith("servotune "):
+                    take(span)
+    return found
+
+
+def test_readme_command_lines_are_found():
+    lines = _readme_command_lines()
+    assert "servotune emulate -i socketcan -c vcan0 -n 1 --timing realtime --plant " \
+           "drive_emulator/zhao_plant.toml" in lines
+    assert "servotune export bus.log -o log.csv --plot log.png" in lines
+    assert len(lines) >= 20
+
+
+def test_every_servotune_command_line_in_the_readme_parses():
+    parser = build_parser()
+    subs = _subparsers(parser)
+    bad = []
+    for line in _readme_command_lines():
+        argv = [a for a in shlex.split(line)[1:] if a != "..."]
+        if len(argv) == 1:   # the name of a command, in prose or a heading
+            if argv[0] not in subs:
+                bad.append(f"{line}: no such command")
+            continue
+        if "[" in line:   # a synopsis: every option it names is one of the command's
+            unknown = [a for a in re.findall(r"(?<![\w-])(--?[a-z][\w-]*)", " ".join(argv[1:]))
+                       if a not in subs[argv[0]]._option_string_actions]
+            if unknown:
+                bad.append(f"{line}: unknown {unknown}")
+            continue
+        err = io.StringIO()
+        try:
+            from contextlib import redirect_stderr
+            with redirect_stderr(err), redirect_stdout(io.StringIO()):
+                args = parser.parse_args(argv)
+        except SystemExit as exc:
+            if exc.code != 0:
+                bad.append(f"{line}: {err.getvalue().strip().splitlines()[-1]}")
+            continue
+        if getattr(args, "func", None) is None:
+            bad.append(f"{line}: no command")
+    assert bad == []

@@ -11,16 +11,27 @@ if TYPE_CHECKING:
     import can
 
 
-def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None = 1) -> None:
+def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None = 1,
+                      node_id_help: str | None = None, required: bool = False) -> None:
+    """-i/--interface, -c/--channel, -b/--bitrate, -n/--node-id, the same in every command.
+
+    ``required``: interface, channel and node id must be given (a device, which python-can's
+    configuration file must not choose for it).
+    """
     g = p.add_argument_group(
+        "CAN bus (python-can)" if required else
         "CAN bus (python-can; omitted values come from python-can's configuration file and "
         "environment, as can.Bus() does)")
-    g.add_argument("--interface", "-i", help="python-can interface, e.g. socketcan, virtual, pcan")
-    g.add_argument("--channel", "-c", help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
+    g.add_argument("--interface", "-i", required=required,
+                   help="python-can interface, e.g. socketcan, virtual, pcan")
+    g.add_argument("--channel", "-c", required=required,
+                   help="channel, e.g. vcan0, can0, PCAN_USBBUS1")
     g.add_argument("--bitrate", "-b", type=int, help="bit rate [bit/s], e.g. 500000")
-    g.add_argument("--node-id", "-n", type=node_id, default=node_id_default,
-                   help="CANopen node id of the drive, 1..127 (default: %(default)s)" if node_id_default
-                   else "CANopen node id of the drive, 1..127 (default: any node in a trace, 1 live)")
+    if node_id_help is None:
+        node_id_help = ("CANopen node id of the drive, 1..127" if required else
+                        "CANopen node id of the drive, 1..127 (default: %(default)s)")
+    g.add_argument("--node-id", "-n", type=node_id, required=required,
+                   default=None if required else node_id_default, help=node_id_help)
 
 
 def node_id(text: str) -> int:

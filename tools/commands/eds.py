@@ -23,7 +23,7 @@ def register(sub) -> None:
     )
     p.add_argument("-o", "--output", type=Path, required=True, metavar="FILE",
                    help="EDS file to write (replaced atomically)")
-    p.add_argument("--node-id", type=int, default=1,
+    p.add_argument("--node-id", "-n", type=int, default=1,
                    help="node id the dictionary is built for (1..127, default 1)")
     p.set_defaults(func=run)
 

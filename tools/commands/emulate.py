@@ -1,6 +1,7 @@
 """`servotune emulate`: run the emulated CiA 402 servo drive on a CAN bus until SIGINT/SIGTERM.
 
     servotune emulate --interface virtual --channel demo --node-id 1 --timing sync
+    servotune emulate -i socketcan -c vcan0 -n 1                  # the same short options as tune
 
 Prints one start-up line, runs until interrupted and exits 0 after a clean stop. A bad
 argument (interface, channel, plant or params file, node id) is one line and exit 2.
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
+from tools.commands.busargs import add_bus_arguments
 from tools.errors import JobError, UserError
 
 if TYPE_CHECKING:          # annotations only; imported where used
@@ -38,11 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "fast as possible."
         ),
     )
-    p.add_argument("--interface", required=True,
-                   help="python-can interface (virtual, socketcan, pcan, ...)")
-    p.add_argument("--channel", required=True, help="python-can channel (e.g. vcan0)")
-    p.add_argument("--bitrate", type=int, default=None, help="bit rate in bit/s (hardware)")
-    p.add_argument("--node-id", type=int, required=True, help="CANopen node id 1..127")
+    add_bus_arguments(p, required=True)
     p.add_argument("--plant", type=Path, default=None, metavar="FILE",
                    help="plant TOML file (default: the built-in default plant)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",

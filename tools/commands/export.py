@@ -43,7 +43,8 @@ def register(sub) -> None:
     p.add_argument("--format", choices=FORMATS, help="output format (default: from -o's suffix, "
                    "else csv)")
     p.add_argument("--plot", type=Path, help="also write velocity against position as a PNG")
-    add_bus_arguments(p, node_id_default=None)
+    add_bus_arguments(p, node_id_default=None, node_id_help=(
+        "CANopen node id of the drive, 1..127 (default: any node in a trace, 1 live)"))
     p.set_defaults(func=run)
 
 
