@@ -85,6 +85,52 @@ def test_tune_with_a_bad_tuner_boolean_exits_2_before_touching_the_bus(tmp_path,
     assert "inertia_first" in line and "maybe" in line
 
 
+# ---- item 15: tracebacks -> one line, nothing half-written ----------------------------------
+
+def test_emulate_modbus_on_a_port_in_use_is_one_line_exit_2(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        code = main(["emulate", "--interface", "virtual", "--channel",
+                     f"busy-{uuid.uuid4().hex}", "--node-id", "1", "--timing", "sync",
+                     "--modbus", f"127.0.0.1:{port}"])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, "emulate")
+    assert str(port) in line
+
+
+def test_export_to_a_folder_that_refuses_files_is_one_line_exit_2(tmp_path, capsys):
+    src = _session_folder(tmp_path)
+    code = main(["export", str(src), "-o", "/sys/servotune-x.csv"])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, "export")
+    assert "/sys" in line
+
+
+def test_export_below_a_file_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys):
+    src = _session_folder(tmp_path)
+    blocker = tmp_path / "somefile"
+    blocker.write_text("not a folder\n")
+    for target in (blocker / "x.csv", blocker / "deeper" / "x.csv"):
+        code = main(["export", str(src), "-o", str(target)])
+        assert code == 2
+        line = _one_error_line(capsys.readouterr().err, "export")
+        assert str(blocker) in line and "not a folder" in line
+    assert blocker.read_text() == "not a folder\n"
+
+
+def test_export_with_a_plot_that_cannot_be_written_writes_no_table(tmp_path, capsys):
+    src = _session_folder(tmp_path)
+    out = tmp_path / "out.csv"
+    code = main(["export", str(src), "-o", str(out), "--plot", "/sys/servotune-p.png"])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, "export")
+    assert "/sys" in line
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["session"]
+
+
 # ---- item 16: short bus options everywhere, and every README command line parses -------------
 
 def test_emulate_takes_the_short_bus_options_of_the_readme():

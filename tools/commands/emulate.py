@@ -115,9 +115,13 @@ def run(args: argparse.Namespace) -> int:
         try:
             emulator.start()
             if modbus_addr is not None:
-                from drive_emulator.modbus_server import start_drive_modbus_server
+                from drive_emulator.modbus_server import (ModbusServerError,
+                                                          start_drive_modbus_server)
                 try:
                     modbus = start_drive_modbus_server(emulator, *modbus_addr)
+                except ModbusServerError as exc:     # port in use, address not ours
+                    emulator.stop()
+                    raise UserError(f"--modbus {args.modbus}: {exc}") from None
                 except (OSError, RuntimeError) as exc:
                     emulator.stop()
                     raise UserError(f"--modbus {args.modbus!r}: cannot serve there ({exc})") \

@@ -6,7 +6,8 @@ SOURCE is one of
   from the SDO uploads of the log buffer (0x2F10:02) recorded in it,
 - ``live``: upload the drive's whole log buffer now over --interface/--channel/--node-id.
 The output goes to a temporary file that is renamed at the end: an interrupted export never
-leaves half a file.
+leaves half a file. Both outputs (-o and --plot) are checked before the source is read, so a
+path that cannot be written is one line and nothing is written.
 """
 
 from __future__ import annotations
@@ -48,20 +49,28 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _columns_from_source(args) -> tuple[dict[str, np.ndarray], str]:
+def _stem(source: str) -> str:
+    """The default output name's stem: a session folder's name, a trace's stem, or live."""
+    if source == "live":
+        return "live"
+    path = Path(source)
+    return path.name if path.is_dir() else path.stem
+
+
+def _columns_from_source(args) -> dict[str, np.ndarray]:
     from tools.logs.table import LogTableError, read_csv, records_to_columns
     from tools.logs.trace import TraceError, log_from_trace
 
     src = args.source
     if src == "live":
-        return _live(args), "live"
+        return _live(args)
     path = Path(src)
     if path.is_dir():
         log = path / "log.csv"
         if not log.is_file():
             raise UserError(f"{path}: not a session folder (no log.csv in it)")
         try:
-            return read_csv(log), path.name
+            return read_csv(log)
         except LogTableError as exc:
             raise UserError(str(exc)) from None
     if not path.exists():
@@ -70,7 +79,22 @@ def _columns_from_source(args) -> tuple[dict[str, np.ndarray], str]:
         records = log_from_trace(path, args.node_id)
     except TraceError as exc:
         raise UserError(str(exc)) from None
-    return records_to_columns(records), path.stem
+    return records_to_columns(records)
+
+
+def _check_output(option: str, path: Path) -> None:
+    """One line for an output path that cannot be written, before anything is read or written."""
+    from tools.logs.atomic import check_writable
+
+    try:
+        check_writable(path)
+    except IsADirectoryError:
+        raise UserError(f"{option} {path}: is a folder; give a file name") from None
+    except NotADirectoryError as exc:
+        raise UserError(f"{option} {path}: {exc.filename} is not a folder") from None
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot create files in {exc.filename} "
+                        f"({exc.strerror})") from None
 
 
 def _live(args) -> dict[str, np.ndarray]:
@@ -113,18 +137,27 @@ def _live(args) -> dict[str, np.ndarray]:
 def run(args) -> int:
     from tools.logs.table import LogTableError, write_table
 
-    cols, stem = _columns_from_source(args)
     fmt = args.format
     if fmt is None:
         suffix = args.output.suffix.lower().lstrip(".") if args.output else ""
         fmt = suffix if suffix in FORMATS else "csv"
-    out = args.output or Path(f"{stem}.{fmt}")
+    out = args.output or Path(f"{_stem(args.source)}.{fmt}")
+    _check_output("-o", out)
+    if args.plot:
+        _check_output("--plot", args.plot)
+    cols = _columns_from_source(args)
     try:
         write_table(out, cols, fmt)
     except LogTableError as exc:
         raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise JobError(f"{out}: cannot write ({exc.strerror or exc})") from None
     if args.plot:
         from tools.session.plots import plot_velocity_vs_position
-        plot_velocity_vs_position(args.plot, cols, None, stem)
+        try:
+            plot_velocity_vs_position(args.plot, cols, None, _stem(args.source))
+        except OSError as exc:
+            raise JobError(f"wrote {out}, but not the plot {args.plot} "
+                           f"({exc.strerror or exc})") from None
     print(f"wrote {len(cols['seq'])} records to {out}", file=sys.stderr)
     return 0

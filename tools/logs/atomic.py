@@ -7,6 +7,7 @@ target name: either the complete new file is there or nothing changed.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -40,6 +41,30 @@ def atomic_output(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def check_writable(path: str | Path) -> None:
+    """Raise OSError unless ``atomic_output(path)`` could create its file; create nothing.
+
+    A command calls it for every output before it does any work, so that a bad output path
+    fails at once and no other output of the same command is written: a target that is a
+    folder, a folder on the way that is a file, a folder that refuses new files (permissions,
+    a read-only file system, /sys). The error's ``filename`` is the path to blame.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    folder = path.parent
+    while not folder.exists():      # atomic_output creates the missing folders: probe above
+        folder = folder.parent
+    if not folder.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(folder))
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise type(exc)(exc.errno, exc.strerror, str(folder)) from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
