@@ -228,3 +228,33 @@ def test_every_servotune_command_line_in_the_readme_parses():
         if getattr(args, "func", None) is None:
             bad.append(f"{line}: no command")
     assert bad == []
+
+
+# ---- item 17: which nodes a trace holds -----------------------------------------------------
+
+def test_export_of_a_trace_for_another_node_names_the_nodes_it_holds(tmp_path, capsys):
+    trace = _record_session(tmp_path, ".log")
+    code = main(["export", str(trace), "--node-id", "1", "-o", str(tmp_path / "x.csv")])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, "export")
+    assert "node 1" in line
+    assert f"node {TRACE_NODE}" in line
+    assert "record the whole session" not in line
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_trace_with_the_logs_of_two_nodes_needs_a_node_id(tmp_path, capsys):
+    from tools.logs.trace import TraceError, log_from_trace
+
+    five = _record_session(tmp_path, ".log").read_text()
+    # the same transfers as node 3: SDO request 0x603, response 0x583
+    three = re.sub(r" 6(05)#", " 603#", re.sub(r" 5(85)#", " 583#", five))
+    assert three != five
+    both = tmp_path / "both.log"
+    both.write_text(five + three)
+    with pytest.raises(TraceError, match="nodes 3, 5; choose one with --node-id"):
+        log_from_trace(both)
+    assert list(log_from_trace(both, 3)["seq"]) == list(range(230))
+    assert list(log_from_trace(both, TRACE_NODE)["seq"]) == list(range(230))
+    assert main(["export", str(both), "-o", str(tmp_path / "both.csv")]) == 2
+    assert "--node-id" in _one_error_line(capsys.readouterr().err, "export")

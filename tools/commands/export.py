@@ -45,7 +45,8 @@ def register(sub) -> None:
                    "else csv)")
     p.add_argument("--plot", type=Path, help="also write velocity against position as a PNG")
     add_bus_arguments(p, node_id_default=None, node_id_help=(
-        "CANopen node id of the drive, 1..127 (default: any node in a trace, 1 live)"))
+        "CANopen node id of the drive, 1..127 (default: the one node whose log a trace holds; "
+        "1 live)"))
     p.set_defaults(func=run)
 
 

@@ -131,24 +131,23 @@ class _Upload:
 
 
 class LogRecovery:
-    """Passive decoder of the SDO uploads of the log DOMAIN for one node (or any node)."""
+    """Passive decoder of the SDO uploads of the log DOMAIN, kept apart per node."""
 
-    def __init__(self, node_id: int | None = None) -> None:
-        self.node_id = node_id
+    def __init__(self) -> None:
         self._uploads: dict[int, _Upload] = {}
-        self.chunks: list[bytes] = []
+        self.chunks: dict[int, list[bytes]] = {}    # node id -> uploaded log data, in order
         self.frames = 0
 
     def feed(self, can_id: int, data: bytes) -> None:
         self.frames += 1
         if 0x601 <= can_id <= 0x67F:
-            node = can_id - 0x600
-            if self.node_id is None or node == self.node_id:
-                self._request(node, data)
+            self._request(can_id - 0x600, data)
         elif 0x581 <= can_id <= 0x5FF:
-            node = can_id - 0x580
-            if self.node_id is None or node == self.node_id:
-                self._response(node, data)
+            self._response(can_id - 0x580, data)
+
+    def nodes(self) -> list[int]:
+        """The nodes whose log uploads hold at least one record."""
+        return [n for n in sorted(self.chunks) if len(self.records(n))]
 
     def _request(self, node: int, d: bytes) -> None:
         if len(d) < 1:
@@ -230,12 +229,12 @@ class LogRecovery:
     def _complete(self, node: int, up: _Upload) -> None:
         self._uploads.pop(node, None)
         if up.index == LOG_INDEX and up.sub == LOG_RECORDS_SUB and up.data:
-            self.chunks.append(bytes(up.data))
+            self.chunks.setdefault(node, []).append(bytes(up.data))
 
-    def records(self) -> np.ndarray:
-        """Every log record seen, in sequence order, each once."""
+    def records(self, node: int) -> np.ndarray:
+        """Every log record of ``node`` seen, in sequence order, each once."""
         parts = []
-        for chunk in self.chunks:
+        for chunk in self.chunks.get(node, ()):
             if len(chunk) % LOG_RECORD_SIZE:
                 continue
             parts.append(decode_records(chunk))
@@ -247,14 +246,32 @@ class LogRecovery:
         return recs[first]
 
 
+def _nodes_text(nodes: list[int]) -> str:
+    return (f"node {nodes[0]}" if len(nodes) == 1
+            else "nodes " + ", ".join(str(n) for n in nodes))
+
+
 def log_from_trace(path: str | Path, node_id: int | None = None) -> np.ndarray:
-    """The drive log records recovered from the log uploads in a trace file."""
-    rec = LogRecovery(node_id)
+    """The drive log records of ``node_id`` recovered from the log uploads in a trace file.
+
+    ``node_id`` None: the trace must hold the log of exactly one node. A node the trace holds
+    no log of raises TraceError naming the nodes whose log it does hold.
+    """
+    rec = LogRecovery()
     for can_id, data, _ in read_frames(path):
         rec.feed(can_id, data)
-    records = rec.records()
-    if len(records) == 0:
+    nodes = rec.nodes()
+    if not nodes:
         raise TraceError(
             f"{path}: no upload of the drive log (object 0x2F10:02) in {rec.frames} frames; "
             "record the whole session, e.g. with `candump -L vcan0 > trace.log`")
-    return records
+    if node_id is None:
+        if len(nodes) > 1:
+            raise TraceError(f"{path}: the trace holds the logs of {_nodes_text(nodes)}; "
+                             "choose one with --node-id")
+        node_id = nodes[0]
+    if node_id not in nodes:
+        raise TraceError(
+            f"{path}: no upload of the log of node {node_id} in {rec.frames} frames; the trace "
+            f"holds the log of {_nodes_text(nodes)}: give --node-id {nodes[0]}")
+    return rec.records(node_id)
