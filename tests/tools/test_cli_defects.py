@@ -258,3 +258,25 @@ def test_a_trace_with_the_logs_of_two_nodes_needs_a_node_id(tmp_path, capsys):
     assert list(log_from_trace(both, TRACE_NODE)["seq"]) == list(range(230))
     assert main(["export", str(both), "-o", str(tmp_path / "both.csv")]) == 2
     assert "--node-id" in _one_error_line(capsys.readouterr().err, "export")
+
+
+# ---- item 18: the export plot is titled for what it is --------------------------------------
+
+def test_export_plot_is_titled_for_the_whole_log_not_before(tmp_path, monkeypatch):
+    from tools.session import plots
+
+    titles = []
+    real_save = plots._save
+
+    def spy(fig, path):
+        titles.extend(ax.get_title() for ax in fig.axes)
+        real_save(fig, path)
+
+    monkeypatch.setattr(plots, "_save", spy)
+    src = _session_folder(tmp_path, n=40)
+    png = tmp_path / "p.png"
+    assert main(["export", str(src), "-o", str(tmp_path / "x.csv"), "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(titles) == 1
+    assert "before" not in titles[0] and "starting" not in titles[0]
+    assert "100..139" in titles[0] and "40 records" in titles[0]

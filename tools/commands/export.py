@@ -43,7 +43,8 @@ def register(sub) -> None:
                    help="output file (default: <source name>.<format> in the current folder)")
     p.add_argument("--format", choices=FORMATS, help="output format (default: from -o's suffix, "
                    "else csv)")
-    p.add_argument("--plot", type=Path, help="also write velocity against position as a PNG")
+    p.add_argument("--plot", type=Path,
+                   help="also write velocity against position of the whole log as a PNG")
     add_bus_arguments(p, node_id_default=None, node_id_help=(
         "CANopen node id of the drive, 1..127 (default: the one node whose log a trace holds; "
         "1 live)"))
@@ -81,6 +82,15 @@ def _columns_from_source(args) -> dict[str, np.ndarray]:
     except TraceError as exc:
         raise UserError(str(exc)) from None
     return records_to_columns(records)
+
+
+def _plot_title(args, cols: dict[str, np.ndarray]) -> str:
+    """What the exported log is: its source, node and the records it spans."""
+    seq, t = cols["seq"], cols["t_s"]
+    node = f", node {args.node_id}" if args.node_id is not None else ""
+    span = (f"seq {int(seq[0])}..{int(seq[-1])}, {float(t[-1] - t[0]):.1f} s"
+            if len(seq) else "empty")
+    return f"{args.source}{node}: drive log, {len(seq)} records ({span})"
 
 
 def _check_output(option: str, path: Path) -> None:
@@ -154,9 +164,9 @@ def run(args) -> int:
     except OSError as exc:
         raise JobError(f"{out}: cannot write ({exc.strerror or exc})") from None
     if args.plot:
-        from tools.session.plots import plot_velocity_vs_position
+        from tools.session.plots import plot_log_velocity_vs_position
         try:
-            plot_velocity_vs_position(args.plot, cols, None, _stem(args.source))
+            plot_log_velocity_vs_position(args.plot, cols, _plot_title(args, cols))
         except OSError as exc:
             raise JobError(f"wrote {out}, but not the plot {args.plot} "
                            f"({exc.strerror or exc})") from None

@@ -1,7 +1,8 @@
 """Plots of a tuning session (matplotlib, no display needed).
 
 - velocity against position before and after tuning, in the style of the paper's Figs. 2-5
-  (seed 001): commanded and actual velocity [mm/s] over the actual position [mm];
+  (Karakaya et al.): commanded and actual velocity [mm/s] over the actual position [mm]; the
+  same for a whole exported log, in one panel;
 - the metrics per window: MAE_vel, MAE_pos, zero-crossing rate, inertia ratio, stiffness level.
 """
 
@@ -32,9 +33,20 @@ def plot_velocity_vs_position(
     title: str,
 ) -> None:
     """Two panels (before, after): CmdVel and ActVel [mm/s] against ActPos [mm]."""
-    panels = [("before (starting parameters)", before)]
+    panels = [(f"{title}: before (starting parameters)", before)]
     if after is not None:
-        panels.append(("after (tuned parameters)", after))
+        panels.append((f"{title}: after (tuned parameters)", after))
+    _velocity_panels(path, panels)
+
+
+def plot_log_velocity_vs_position(path: str | Path, cols: dict[str, np.ndarray],
+                                  title: str) -> None:
+    """One panel titled ``title``: CmdVel and ActVel [mm/s] against ActPos [mm] of a whole log
+    (an export, which knows nothing of before and after)."""
+    _velocity_panels(path, [(title, cols)])
+
+
+def _velocity_panels(path: str | Path, panels: list[tuple[str, dict[str, np.ndarray]]]) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 3.6 * len(panels)), squeeze=False)
     for ax, (label, cols) in zip(axes[:, 0], panels):
         # Only the moving samples are shown, as in the paper's figures (|v| above 5 mm/s).
@@ -43,7 +55,7 @@ def plot_velocity_vs_position(
                 ms=2, color="tab:red", label="ActVel")
         ax.plot(cols["act_pos_mm"][moving], np.abs(cols["cmd_vel_mm_s"][moving]), ".",
                 ms=2, color="tab:blue", label="CmdVel")
-        ax.set_title(f"{title}: {label}")
+        ax.set_title(label)
         ax.set_xlabel("position [mm]")
         ax.set_ylabel("|velocity| [mm/s]")
         ax.grid(True, alpha=0.3)
