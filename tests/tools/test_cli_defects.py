@@ -280,3 +280,29 @@ def test_export_plot_is_titled_for_the_whole_log_not_before(tmp_path, monkeypatc
     assert len(titles) == 1
     assert "before" not in titles[0] and "starting" not in titles[0]
     assert "100..139" in titles[0] and "40 records" in titles[0]
+
+
+# ---- item 20: tune --quiet still says where and how it ended ---------------------------------
+
+def test_tune_quiet_prints_the_folder_and_the_final_status(tmp_path, capsys):
+    from drive_emulator import DriveEmulator
+    from drive_emulator.plant import Plant
+
+    channel = f"quiet-{uuid.uuid4().hex}"
+    drive_bus = can.Bus(interface="virtual", channel=channel)
+    emulator = DriveEmulator(drive_bus, node_id=1, plant=Plant.default(), timing="sync", seed=1)
+    emulator.start()
+    out = tmp_path / "s"
+    try:
+        code = main(["tune", "-i", "virtual", "-c", channel, "-n", "1", "--lockstep",
+                     "--window", "50", "--max-windows", "1", "--quiet", "--out", str(out)])
+    finally:
+        emulator.stop()
+        drive_bus.shutdown()
+    assert code == 0
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    lines = captured.out.strip().splitlines()
+    assert len(lines) == 2, captured.out
+    assert "status max_windows" in lines[0]
+    assert lines[1] == f"session folder: {out}"

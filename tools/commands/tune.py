@@ -35,7 +35,8 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--out", type=Path, help="session folder (default: servotune_out/<timestamp>)")
     g.add_argument("--json", action="store_true",
                    help="print one JSON document on stdout and nothing else there")
-    g.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    g.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress lines (the final status and the folder are still printed)")
     g.add_argument("--profile", type=Path,
                    help="drive profile TOML mapping the tuner's parameters to the drive's objects "
                         "(default: the emulated drive's)")
@@ -169,8 +170,12 @@ def run(args) -> int:
             bus.shutdown()
     if args.json:
         print(json.dumps({"scenarios": [result]}, indent=2))
-    elif not args.quiet:
+    else:
         from tools.session.report import summary_lines
-        print("\n".join(summary_lines(result)))
-        print(f"\nsession folder: {out}")
+        if args.quiet:      # no progress and no tables; how it ended and where the files are
+            print(summary_lines(result)[0])
+        else:
+            print("\n".join(summary_lines(result)))
+            print()
+        print(f"session folder: {out}")
     return 1 if result.get("status") in ("drive_fault", "tuner_error") else 0
