@@ -306,3 +306,55 @@ def test_tune_quiet_prints_the_folder_and_the_final_status(tmp_path, capsys):
     assert len(lines) == 2, captured.out
     assert "status max_windows" in lines[0]
     assert lines[1] == f"session folder: {out}"
+
+
+# ---- item 21a: help texts and hints -----------------------------------------------------------
+
+def _help(*argv: str) -> str:
+    buf = io.StringIO()
+    with redirect_stdout(buf), pytest.raises(SystemExit) as info:
+        build_parser().parse_args([*argv, "--help"])
+    assert info.value.code == 0
+    return buf.getvalue()
+
+
+def test_no_help_shows_a_doubled_percent_sign():
+    for name in _subparsers(build_parser()):
+        assert "%%" not in _help(name), name
+    assert "2 % settling time" in " ".join(_help("validate").split())
+
+
+@pytest.mark.parametrize("command,prefix", [("tune", "tune"), ("demo", "demo"),
+                                            ("identify", "identify")])
+def test_out_help_names_the_folder_the_command_makes(command, prefix):
+    from tools.session.runner import default_out_dir
+
+    text = " ".join(_help(command).split())
+    m = re.search(r"--out OUT .*?\(default: (servotune_out/\S+?)\)", text)
+    assert m, text
+    pattern = re.escape(m.group(1)).replace(re.escape("<timestamp>"), r"\d{8}-\d{6}")
+    assert re.fullmatch(pattern, str(default_out_dir(prefix))), m.group(1)
+
+
+def test_help_references_point_to_existing_readme_sections_and_docs():
+    headings = {re.sub(r"[`#]", "", ln).strip() for ln in
+                (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+                if ln.startswith("#")}
+    for name in _subparsers(build_parser()):
+        text = " ".join(_help(name).split())
+        for section in re.findall(r"README '([^']+)'", text):
+            assert section in headings, (name, section)
+        for doc in re.findall(r"(docs/[\w.-]+\.md)", text):
+            assert (ROOT / doc).is_file(), (name, doc)
+    assert "docs/tuner.md" in " ".join(_help("tune").split())
+
+
+def test_parquet_hint_names_the_install_command_of_the_readme(tmp_path, monkeypatch):
+    readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
+    commands = set(re.findall(r"`(pip install [^`]*\[parquet\][^`]*)`", readme))
+    assert commands
+    monkeypatch.setitem(sys.modules, "pyarrow", None)   # import pyarrow -> ImportError
+    with pytest.raises(LogTableError) as info:
+        write_table(tmp_path / "x.parquet", {c: np.zeros(1) for c in COLUMNS}, "parquet")
+    assert any(c in str(info.value) for c in commands), (str(info.value), commands)
+    assert not (tmp_path / "x.parquet").exists()

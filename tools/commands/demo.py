@@ -43,7 +43,8 @@ def register(sub) -> None:
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
                         "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
     p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
-    add_session_arguments(p)
+    add_session_arguments(p, "output folder, one session folder per scenario in it "
+                             "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
 
 

@@ -73,7 +73,7 @@ def register(sub) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (emulator --timing sync)")
     add_sweep_arguments(p)
-    p.add_argument("--out", type=Path, help="output folder (default: servotune_out/identify-<time>)")
+    p.add_argument("--out", type=Path, help="output folder (default: servotune_out/identify-<timestamp>)")
     p.add_argument("--json", action="store_true", help="print the model document as JSON")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.set_defaults(func=run, defer_interrupt=True)

@@ -21,7 +21,8 @@ if TYPE_CHECKING:          # annotations only; imported where used
 TRACE_FORMATS = ("blf", "log")
 
 
-def add_session_arguments(p: argparse.ArgumentParser) -> None:
+def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
+    """The options of a tuning session; ``out_help`` says what --out is and its default."""
     g = p.add_argument_group("tuning session")
     g.add_argument("--max-windows", type=int, default=12,
                    help="stop after this many evaluated windows (default: %(default)s)")
@@ -32,7 +33,7 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: the tuner's default, see README)")
     g.add_argument("--keep-best", action="store_true",
                    help="on Ctrl-C keep the best set measured so far instead of rolling back")
-    g.add_argument("--out", type=Path, help="session folder (default: servotune_out/<timestamp>)")
+    g.add_argument("--out", type=Path, help=out_help)
     g.add_argument("--json", action="store_true",
                    help="print one JSON document on stdout and nothing else there")
     g.add_argument("--quiet", "-q", action="store_true",
@@ -44,7 +45,8 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
                    help="CAN trace file format: blf or candump log (default: %(default)s)")
     g.add_argument("--tuner", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one tuner configuration field (repeatable), e.g. "
-                        "--tuner zcr_deadband=3.0; see README 'Tuner configuration'")
+                        "--tuner zcr_deadband=3.0; every field with its unit and default: "
+                        "docs/tuner.md, 'Configuration'")
     g.add_argument("--poll", type=float, default=5.0,
                    help="drive time between log reads [s] (default: %(default)s)")
 
@@ -76,7 +78,7 @@ def register(sub) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (an emulator started with "
                         "--timing sync): the session sends the SYNC frames that advance its time")
-    add_session_arguments(p)
+    add_session_arguments(p, "session folder (default: servotune_out/tune-<timestamp>)")
     p.set_defaults(func=run, defer_interrupt=True)
 
 

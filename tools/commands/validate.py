@@ -27,7 +27,7 @@ def register(sub) -> None:
             "Drive the axis in cyclic synchronous velocity mode (CSV) from the PD + acceleration "
             "feed-forward block at the SYNC period: position feedback by TPDO4 (0x6063), velocity "
             "command by RPDO3 (0x60FF). For each gain set of gains.json (from `servotune "
-            "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 %% "
+            "optimize`: fibonacci, ziegler_nichols, heuristic) measure the step response (2 % "
             "settling time, overshoot) and the tracking error along the tuning moves (Zhao et al. 2015, "
             "eq. 18; the same moves as the tuning, the 10,000 mm stroke too if it was tuned with it). Prints the comparison table (Zhao et al. 2015, section 5.3), writes comparison.json "
             "and step_responses.png (like its Fig. 12). The axis moves: give it room (each set "

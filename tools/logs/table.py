@@ -86,7 +86,7 @@ def write_table(path: str | Path, cols: dict[str, np.ndarray], fmt: str) -> None
         except ImportError:
             raise LogTableError(
                 "Parquet output needs pyarrow, which is not installed: "
-                "pip install 'servotune[parquet]' (or choose --format csv)") from None
+                "pip install -e '.[parquet]' in the project's folder (or choose --format csv)") from None
         table = pa.table({c: cols[c] for c in COLUMNS})
         with atomic_output(path, "wb") as fh:
             pq.write_table(table, fh)
