@@ -358,3 +358,62 @@ def test_parquet_hint_names_the_install_command_of_the_readme(tmp_path, monkeypa
         write_table(tmp_path / "x.parquet", {c: np.zeros(1) for c in COLUMNS}, "parquet")
     assert any(c in str(info.value) for c in commands), (str(info.value), commands)
     assert not (tmp_path / "x.parquet").exists()
+
+
+# ---- item 21b: files, ports and suffixes ---------------------------------------------------
+
+@pytest.mark.parametrize("content,what", [
+    ("[motor\nx = 1\n", "not valid TOML"),
+    ("[motor]\nrated_torque_nm = -1\n", "motor.rated_torque_nm"),
+    ("[motor]\nnosuchkey = 1\n", "motor.nosuchkey"),
+])
+@pytest.mark.parametrize("command", [
+    ["emulate", "--interface", "virtual", "--channel", "plantfile", "--node-id", "1"],
+    ["demo", "--scenario", "constant"],
+    ["demo", "--scenario", "identify"],
+])
+def test_plant_file_errors_name_the_file_once(tmp_path, capsys, content, what, command):
+    plant = tmp_path / "syntax.toml"
+    plant.write_text(content)
+    code = main([*command, "--plant", str(plant), *(["--out", str(tmp_path / "o")]
+                                                     if command[0] == "demo" else [])])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, command[0])
+    assert line.count(str(plant)) == 1, line
+    assert what in line
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("port", ["0", "70000", "-1", "x"])
+def test_tune_port_outside_1_65535_is_refused_by_the_parser(port, capsys):
+    with pytest.raises(SystemExit) as info:
+        build_parser().parse_args(["tune", "--transport", "modbus", "--port", port])
+    assert info.value.code == 2
+    assert "1..65535" in capsys.readouterr().err
+
+
+def test_tune_over_modbus_with_nobody_listening_prints_only_the_clean_line(tmp_path):
+    port = _free_port()
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "tune", "--transport", "modbus", "--port", str(port),
+         "--out", str(tmp_path / "s")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    line = _one_error_line(proc.stderr, "tune")
+    assert f"127.0.0.1:{port}" in line
+
+
+@pytest.mark.parametrize("name", ["x.xlsx", "x.txt", "x.CSVX"])
+def test_export_to_an_unknown_suffix_is_refused_naming_the_formats(tmp_path, capsys, name):
+    src = _session_folder(tmp_path)
+    out = tmp_path / name
+    assert main(["export", str(src), "-o", str(out)]) == 2
+    line = _one_error_line(capsys.readouterr().err, "export")
+    assert all(f in line for f in (".csv", ".parquet", ".jsonl"))
+    assert not out.exists()
+
+
+def test_export_with_an_explicit_format_writes_that_format_to_any_name(tmp_path):
+    src = _session_folder(tmp_path, n=3)
+    out = tmp_path / "x.txt"
+    assert main(["export", str(src), "-o", str(out), "--format", "jsonl"]) == 0
+    assert len(out.read_text().splitlines()) == 3

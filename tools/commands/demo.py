@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
+from tools.commands.plantfile import load_plant
 from tools.commands.tune import add_session_arguments, load_profile, options_from_args
 
 if TYPE_CHECKING:          # annotations only; imported where used
@@ -82,17 +83,12 @@ def _virtual_pair():
 def zhao_plant(path: Path | None) -> Plant:
     from importlib import resources
 
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
-    try:
-        if path is not None:
-            return Plant.from_toml(path)
-        with resources.as_file(resources.files("drive_emulator").joinpath("zhao_plant.toml")) as f:
-            return Plant.from_toml(f)
-    except PlantError as exc:
-        raise UserError(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"{path}: {exc.strerror}") from None
+    if path is not None:
+        return load_plant(path)
+    with resources.as_file(resources.files("drive_emulator").joinpath("zhao_plant.toml")) as f:
+        return Plant.from_toml(f)      # shipped with the package: an error is a broken install
 
 
 def with_load(plant: Plant, load_inertia_kgm2: float) -> Plant:
@@ -211,7 +207,7 @@ def run_identify(args) -> int:
 
 
 def run(args) -> int:
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
     if args.scenario == "identify":
         return run_identify(args)
@@ -220,12 +216,7 @@ def run(args) -> int:
     from tools.session.runner import default_out_dir
     from tools.session.loop import SessionError
 
-    try:
-        plant = Plant.from_toml(args.plant) if args.plant else Plant.default()
-    except PlantError as exc:
-        raise UserError(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"{args.plant}: {exc.strerror}") from None
+    plant = load_plant(args.plant) if args.plant else Plant.default()
     profile = load_profile(args.profile)
     out = args.out or default_out_dir("demo")
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]

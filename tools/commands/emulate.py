@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
 from tools.commands.busargs import add_bus_arguments
+from tools.commands.plantfile import load_plant
 from tools.errors import JobError, UserError
 
 if TYPE_CHECKING:          # annotations only; imported where used
@@ -72,7 +73,7 @@ def _open_bus(args: argparse.Namespace) -> can.BusABC:
 
 def run(args: argparse.Namespace) -> int:
     from drive_emulator.device import DeviceConfigError, DriveEmulator
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
     try:
         node_id = check_node_id(args.node_id)
@@ -80,17 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if args.bitrate is not None and args.bitrate <= 0:
         raise UserError(f"--bitrate must be > 0 (got {args.bitrate})")
-    if args.plant is not None:
-        if not args.plant.is_file():
-            raise UserError(f"{args.plant}: no such plant file")
-        try:
-            plant = Plant.from_toml(args.plant)
-        except PlantError as exc:
-            raise UserError(f"{args.plant}: {exc}") from None
-        except (OSError, ValueError) as exc:
-            raise UserError(f"{args.plant}: cannot read the plant file ({exc})") from None
-    else:
-        plant = Plant.default()
+    plant = load_plant(args.plant) if args.plant is not None else Plant.default()
     if args.params is not None and not args.params.parent.is_dir():
         raise UserError(f"{args.params.parent}: no such folder for the params file")
     modbus_addr = None

@@ -41,8 +41,8 @@ def register(sub) -> None:
     p.add_argument("source", help="session folder, trace file, or 'live'")
     p.add_argument("-o", "--output", type=Path,
                    help="output file (default: <source name>.<format> in the current folder)")
-    p.add_argument("--format", choices=FORMATS, help="output format (default: from -o's suffix, "
-                   "else csv)")
+    p.add_argument("--format", choices=FORMATS, help="output format (default: from -o's suffix, .csv, .parquet "
+                   "or .jsonl, another suffix being refused; csv when -o has none)")
     p.add_argument("--plot", type=Path,
                    help="also write velocity against position of the whole log as a PNG")
     add_bus_arguments(p, node_id_default=None, node_id_help=(
@@ -149,9 +149,12 @@ def run(args) -> int:
     from tools.logs.table import LogTableError, write_table
 
     fmt = args.format
-    if fmt is None:
-        suffix = args.output.suffix.lower().lstrip(".") if args.output else ""
-        fmt = suffix if suffix in FORMATS else "csv"
+    if fmt is None and args.output is not None and args.output.suffix:
+        fmt = args.output.suffix.lower().lstrip(".")
+        if fmt not in FORMATS:   # never a CSV under another format's name
+            raise UserError(f"-o {args.output}: unknown suffix {args.output.suffix!r}; name the "
+                            f"file {', '.join('.' + f for f in FORMATS)} or give --format")
+    fmt = fmt or "csv"
     out = args.output or Path(f"{_stem(args.source)}.{fmt}")
     _check_output("-o", out)
     if args.plot:

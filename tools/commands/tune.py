@@ -71,8 +71,8 @@ def register(sub) -> None:
                    help="how to reach the drive (default: %(default)s)")
     g.add_argument("--host", default="127.0.0.1",
                    help="Modbus TCP host of the drive (default: %(default)s)")
-    g.add_argument("--port", type=int, default=5020,
-                   help="Modbus TCP port (default: %(default)s)")
+    g.add_argument("--port", type=tcp_port, default=5020,
+                   help="Modbus TCP port, 1..65535 (default: %(default)s)")
     g.add_argument("--unit", type=int, default=None,
                    help="Modbus unit id (default: the --node-id)")
     p.add_argument("--lockstep", action="store_true",
@@ -80,6 +80,16 @@ def register(sub) -> None:
                         "--timing sync): the session sends the SYNC frames that advance its time")
     add_session_arguments(p, "session folder (default: servotune_out/tune-<timestamp>)")
     p.set_defaults(func=run, defer_interrupt=True)
+
+
+def tcp_port(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r} (1..65535)") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 1..65535 (got {value})")
+    return value
 
 
 def load_profile(path: Path | None) -> DriveProfile:
@@ -149,7 +159,13 @@ def run(args) -> int:
     options = options_from_args(args, args.program, args.program)
     out = args.out or default_out_dir("tune")
     if args.transport == "modbus":
+        import logging
+
         from tools.session.runner import run_modbus_session
+
+        # pymodbus logs a failed connect through logging's last-resort handler, a raw line on
+        # stderr before our own; the link turns every failure into a LinkError we report.
+        logging.getLogger("pymodbus").addHandler(logging.NullHandler())
 
         if args.lockstep:
             raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
