@@ -4,7 +4,8 @@ Each subcommand lives in ``tools/commands/<name>.py`` and exposes
 ``register(subparsers) -> None``, which adds its parser and sets
 ``func=<callable(args) -> int>`` as the parser default. A user's mistake is
 reported as one line on stderr with exit status 2 (argparse's convention);
-a failure of the job itself exits 1. No traceback is shown for either.
+a failure of the job itself exits 1. No traceback is shown for either. Without a command
+``servotune`` prints its help on stderr and exits 2, as argparse does for a missing argument.
 """
 
 from __future__ import annotations
@@ -31,6 +32,23 @@ SUBCOMMANDS = (
 )
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed package's version, looked up only when asked for."""
+
+    def __init__(self, option_strings, dest, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from importlib import metadata
+
+        try:
+            version = metadata.version("servotune")
+        except metadata.PackageNotFoundError:
+            version = "(not installed: run `make` or pip install -e . in the project's folder)"
+        print(f"servotune {version}")
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="servotune",
@@ -41,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
             "unless an option says otherwise."
         ),
     )
+    parser.add_argument("--version", action=_VersionAction,
+                        help="print the installed servotune version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         importlib.import_module(f"tools.commands.{name}").register(sub)
@@ -50,9 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
+    if not getattr(args, "func", None):     # no command: argparse's convention, help and 2
+        parser.print_help(sys.stderr)
+        return 2
     try:
         if getattr(args, "defer_interrupt", False):
             from tools import interrupt

@@ -3,13 +3,6 @@
 import subprocess
 import sys
 
-from tools.cli import main
-
-
-def test_cli_without_command_prints_help_and_exits_0(capsys):
-    assert main([]) == 0
-    assert "servotune" in capsys.readouterr().out
-
 
 def test_cli_unknown_command_exits_2_without_traceback():
     proc = subprocess.run(

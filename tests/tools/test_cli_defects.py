@@ -417,3 +417,31 @@ def test_export_with_an_explicit_format_writes_that_format_to_any_name(tmp_path)
     out = tmp_path / "x.txt"
     assert main(["export", str(src), "-o", str(out), "--format", "jsonl"]) == 0
     assert len(out.read_text().splitlines()) == 3
+
+
+# ---- item 21c: no CAN in the kernel, --version, a bare servotune ---------------------------
+
+def test_emulate_on_a_kernel_without_can_says_so(monkeypatch, capsys):
+    def no_can(**kwargs):
+        raise OSError(errno.EAFNOSUPPORT, os.strerror(errno.EAFNOSUPPORT))
+
+    monkeypatch.setattr(can, "Bus", no_can)
+    code = main(["emulate", "-i", "socketcan", "-c", "vcan0", "-n", "1"])
+    assert code == 2
+    line = _one_error_line(capsys.readouterr().err, "emulate")
+    assert "no CAN support" in line
+    assert "servotune vcan-up" in line and "docs/vcan.md" in line
+
+
+def test_version_prints_the_package_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == \
+        f"servotune {importlib.metadata.version('servotune')}"
+
+
+def test_bare_servotune_prints_the_help_and_exits_2(capsys):
+    assert main([]) == 2
+    err = capsys.readouterr().err
+    assert "usage: servotune" in err and "COMMAND" in err

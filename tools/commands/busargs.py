@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 from typing import TYPE_CHECKING
 
 from tools.errors import UserError
@@ -59,6 +60,18 @@ def open_bus(args: argparse.Namespace, **extra) -> "can.BusABC":
         return can.Bus(**kwargs)
     except (can.CanInterfaceNotImplementedError, can.CanInitializationError, OSError,
             ValueError, ImportError) as exc:
-        raise UserError(
-            f"cannot open the CAN bus {describe(args)} ({exc}); check --interface/--channel "
-            "(for vcan0 run `servotune vcan-up` first)") from None
+        raise UserError(f"cannot open the CAN bus {describe(args)} ({exc}); {_hint(exc)}") \
+            from None
+
+
+def _hint(exc: Exception) -> str:
+    """What to do about a bus that did not open (SocketCAN's errors carry an errno)."""
+    code = getattr(exc, "errno", None)
+    if code == errno.EAFNOSUPPORT:      # socket(PF_CAN, ...) itself refused
+        return ("this kernel has no CAN support (SocketCAN), so no vcan0 or can0 either: "
+                "use a Linux kernel with CAN and `servotune vcan-up`, or the VM of "
+                "`make test-vcan` (docs/vcan.md); --interface virtual needs none")
+    if code == errno.ENODEV:
+        return ("no such CAN interface on this machine (`ip link` lists them); for vcan0 run "
+                "`sudo servotune vcan-up` first")
+    return "check --interface/--channel (for vcan0 run `servotune vcan-up` first)"

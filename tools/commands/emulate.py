@@ -13,16 +13,12 @@ import argparse
 import signal
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
-from tools.commands.busargs import add_bus_arguments
+from tools.commands.busargs import add_bus_arguments, open_bus
 from tools.commands.plantfile import load_plant
 from tools.errors import JobError, UserError
-
-if TYPE_CHECKING:          # annotations only; imported where used
-    import can
 
 # drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
 # the emulator (numpy, python-can): every servotune start registers this parser.
@@ -58,19 +54,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _open_bus(args: argparse.Namespace) -> can.BusABC:
-    import can
-
-    kwargs = {"interface": args.interface, "channel": args.channel}
-    if args.bitrate is not None:
-        kwargs["bitrate"] = args.bitrate
-    try:
-        return can.Bus(**kwargs)
-    except (can.CanError, ValueError, OSError, ImportError, NotImplementedError) as exc:
-        raise UserError(f"cannot open CAN interface {args.interface!r} channel "
-                        f"{args.channel!r}: {exc}") from None
-
-
 def run(args: argparse.Namespace) -> int:
     from drive_emulator.device import DeviceConfigError, DriveEmulator
     from drive_emulator.plant import Plant
@@ -91,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
             modbus_addr = parse_modbus_address(args.modbus)
         except (ModbusServerError, ValueError) as exc:
             raise UserError(str(exc)) from None
-    bus = _open_bus(args)
+    bus = open_bus(args)
     modbus = None
     try:
         try:
