@@ -13,11 +13,13 @@ if TYPE_CHECKING:
 
 
 def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None = 1,
-                      node_id_help: str | None = None, required: bool = False) -> None:
+                      node_id_help: str | None = None, required: bool = False,
+                      node_id_type=None) -> None:
     """-i/--interface, -c/--channel, -b/--bitrate, -n/--node-id, the same in every command.
 
     ``required``: interface, channel and node id must be given (a device, which python-can's
-    configuration file must not choose for it).
+    configuration file must not choose for it). ``node_id_type``: the parser's conversion of
+    the node id (default ``node_id``, which checks 1..127).
     """
     g = p.add_argument_group(
         "CAN bus (python-can)" if required else
@@ -31,7 +33,7 @@ def add_bus_arguments(p: argparse.ArgumentParser, *, node_id_default: int | None
     if node_id_help is None:
         node_id_help = ("CANopen node id of the drive, 1..127" if required else
                         "CANopen node id of the drive, 1..127 (default: %(default)s)")
-    g.add_argument("--node-id", "-n", type=node_id, required=required,
+    g.add_argument("--node-id", "-n", type=node_id_type or node_id, required=required,
                    default=None if required else node_id_default, help=node_id_help)
 
 

@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "fast as possible."
         ),
     )
-    add_bus_arguments(p, required=True)
+    # run() checks the node id's range, so that 0 or 128 is one line as every other bad value
+    add_bus_arguments(p, required=True, node_id_type=int)
     p.add_argument("--plant", type=Path, default=None, metavar="FILE",
                    help="plant TOML file (default: the built-in default plant)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
