@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
+from tools.commands.plantfile import load_plant
 from tools.commands.tune import add_session_arguments, load_profile, options_from_args
 
 if TYPE_CHECKING:          # annotations only; imported where used
@@ -43,7 +44,8 @@ def register(sub) -> None:
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
                         "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
     p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
-    add_session_arguments(p)
+    add_session_arguments(p, "output folder, one session folder per scenario in it "
+                             "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
 
 
@@ -81,17 +83,12 @@ def _virtual_pair():
 def zhao_plant(path: Path | None) -> Plant:
     from importlib import resources
 
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
-    try:
-        if path is not None:
-            return Plant.from_toml(path)
-        with resources.as_file(resources.files("drive_emulator").joinpath("zhao_plant.toml")) as f:
-            return Plant.from_toml(f)
-    except PlantError as exc:
-        raise UserError(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"{path}: {exc.strerror}") from None
+    if path is not None:
+        return load_plant(path)
+    with resources.as_file(resources.files("drive_emulator").joinpath("zhao_plant.toml")) as f:
+        return Plant.from_toml(f)      # shipped with the package: an error is a broken install
 
 
 def with_load(plant: Plant, load_inertia_kgm2: float) -> Plant:
@@ -222,7 +219,7 @@ def run_identify(args) -> int:
 
 
 def run(args) -> int:
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
     if args.scenario == "identify":
         return run_identify(args)
@@ -231,12 +228,7 @@ def run(args) -> int:
     from tools.session.runner import default_out_dir
     from tools.session.loop import SessionError
 
-    try:
-        plant = Plant.from_toml(args.plant) if args.plant else Plant.default()
-    except PlantError as exc:
-        raise UserError(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"{args.plant}: {exc.strerror}") from None
+    plant = load_plant(args.plant) if args.plant else Plant.default()
     profile = load_profile(args.profile)
     out = args.out or default_out_dir("demo")
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]

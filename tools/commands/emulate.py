@@ -1,6 +1,7 @@
 """`servotune emulate`: run the emulated CiA 402 servo drive on a CAN bus until SIGINT/SIGTERM.
 
     servotune emulate --interface virtual --channel demo --node-id 1 --timing sync
+    servotune emulate -i socketcan -c vcan0 -n 1                  # the same short options as tune
 
 Prints one start-up line, runs until interrupted and exits 0 after a clean stop. A bad
 argument (interface, channel, plant or params file, node id) is one line and exit 2.
@@ -12,14 +13,12 @@ import argparse
 import signal
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
+from tools.commands.busargs import add_bus_arguments, open_bus
+from tools.commands.plantfile import load_plant
 from tools.errors import JobError, UserError
-
-if TYPE_CHECKING:          # annotations only; imported where used
-    import can
 
 # drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
 # the emulator (numpy, python-can): every servotune start registers this parser.
@@ -38,11 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "fast as possible."
         ),
     )
-    p.add_argument("--interface", required=True,
-                   help="python-can interface (virtual, socketcan, pcan, ...)")
-    p.add_argument("--channel", required=True, help="python-can channel (e.g. vcan0)")
-    p.add_argument("--bitrate", type=int, default=None, help="bit rate in bit/s (hardware)")
-    p.add_argument("--node-id", type=int, required=True, help="CANopen node id 1..127")
+    # run() checks the node id's range, so that 0 or 128 is one line as every other bad value
+    add_bus_arguments(p, required=True, node_id_type=int)
     p.add_argument("--plant", type=Path, default=None, metavar="FILE",
                    help="plant TOML file (default: the built-in default plant)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
@@ -59,22 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _open_bus(args: argparse.Namespace) -> can.BusABC:
-    import can
-
-    kwargs = {"interface": args.interface, "channel": args.channel}
-    if args.bitrate is not None:
-        kwargs["bitrate"] = args.bitrate
-    try:
-        return can.Bus(**kwargs)
-    except (can.CanError, ValueError, OSError, ImportError, NotImplementedError) as exc:
-        raise UserError(f"cannot open CAN interface {args.interface!r} channel "
-                        f"{args.channel!r}: {exc}") from None
-
-
 def run(args: argparse.Namespace) -> int:
     from drive_emulator.device import DeviceConfigError, DriveEmulator
-    from drive_emulator.plant import Plant, PlantError
+    from drive_emulator.plant import Plant
 
     try:
         node_id = check_node_id(args.node_id)
@@ -82,17 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if args.bitrate is not None and args.bitrate <= 0:
         raise UserError(f"--bitrate must be > 0 (got {args.bitrate})")
-    if args.plant is not None:
-        if not args.plant.is_file():
-            raise UserError(f"{args.plant}: no such plant file")
-        try:
-            plant = Plant.from_toml(args.plant)
-        except PlantError as exc:
-            raise UserError(f"{args.plant}: {exc}") from None
-        except (OSError, ValueError) as exc:
-            raise UserError(f"{args.plant}: cannot read the plant file ({exc})") from None
-    else:
-        plant = Plant.default()
+    plant = load_plant(args.plant) if args.plant is not None else Plant.default()
     if args.params is not None and not args.params.parent.is_dir():
         raise UserError(f"{args.params.parent}: no such folder for the params file")
     modbus_addr = None
@@ -102,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             modbus_addr = parse_modbus_address(args.modbus)
         except (ModbusServerError, ValueError) as exc:
             raise UserError(str(exc)) from None
-    bus = _open_bus(args)
+    bus = open_bus(args)
     modbus = None
     try:
         try:
@@ -117,9 +90,13 @@ def run(args: argparse.Namespace) -> int:
         try:
             emulator.start()
             if modbus_addr is not None:
-                from drive_emulator.modbus_server import start_drive_modbus_server
+                from drive_emulator.modbus_server import (ModbusServerError,
+                                                          start_drive_modbus_server)
                 try:
                     modbus = start_drive_modbus_server(emulator, *modbus_addr)
+                except ModbusServerError as exc:     # port in use, address not ours
+                    emulator.stop()
+                    raise UserError(f"--modbus {args.modbus}: {exc}") from None
                 except (OSError, RuntimeError) as exc:
                     emulator.stop()
                     raise UserError(f"--modbus {args.modbus!r}: cannot serve there ({exc})") \

@@ -21,7 +21,8 @@ if TYPE_CHECKING:          # annotations only; imported where used
 TRACE_FORMATS = ("blf", "log")
 
 
-def add_session_arguments(p: argparse.ArgumentParser) -> None:
+def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
+    """The options of a tuning session; ``out_help`` says what --out is and its default."""
     g = p.add_argument_group("tuning session")
     g.add_argument("--max-windows", type=int, default=12,
                    help="stop after this many evaluated windows (default: %(default)s)")
@@ -32,10 +33,11 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: the tuner's default, see README)")
     g.add_argument("--keep-best", action="store_true",
                    help="on Ctrl-C keep the best set measured so far instead of rolling back")
-    g.add_argument("--out", type=Path, help="session folder (default: servotune_out/<timestamp>)")
+    g.add_argument("--out", type=Path, help=out_help)
     g.add_argument("--json", action="store_true",
                    help="print one JSON document on stdout and nothing else there")
-    g.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    g.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress lines (the final status and the folder are still printed)")
     g.add_argument("--profile", type=Path,
                    help="drive profile TOML mapping the tuner's parameters to the drive's objects "
                         "(default: the emulated drive's)")
@@ -43,7 +45,8 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
                    help="CAN trace file format: blf or candump log (default: %(default)s)")
     g.add_argument("--tuner", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one tuner configuration field (repeatable), e.g. "
-                        "--tuner zcr_deadband=3.0; see README 'Tuner configuration'")
+                        "--tuner zcr_deadband=3.0; every field with its unit and default: "
+                        "docs/tuner.md, 'Configuration'")
     g.add_argument("--poll", type=float, default=5.0,
                    help="drive time between log reads [s] (default: %(default)s)")
 
@@ -68,15 +71,25 @@ def register(sub) -> None:
                    help="how to reach the drive (default: %(default)s)")
     g.add_argument("--host", default="127.0.0.1",
                    help="Modbus TCP host of the drive (default: %(default)s)")
-    g.add_argument("--port", type=int, default=5020,
-                   help="Modbus TCP port (default: %(default)s)")
+    g.add_argument("--port", type=tcp_port, default=5020,
+                   help="Modbus TCP port, 1..65535 (default: %(default)s)")
     g.add_argument("--unit", type=int, default=None,
                    help="Modbus unit id (default: the --node-id)")
     p.add_argument("--lockstep", action="store_true",
                    help="the drive runs in lockstep with SYNC (an emulator started with "
                         "--timing sync): the session sends the SYNC frames that advance its time")
-    add_session_arguments(p)
+    add_session_arguments(p, "session folder (default: servotune_out/tune-<timestamp>)")
     p.set_defaults(func=run, defer_interrupt=True)
+
+
+def tcp_port(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r} (1..65535)") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 1..65535 (got {value})")
+    return value
 
 
 def load_profile(path: Path | None) -> DriveProfile:
@@ -102,6 +115,11 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
                           poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
 
 
+# The words a boolean --tuner field accepts (lower case; the input is folded to lower case).
+BOOL_WORDS = {"true": True, "false": False, "1": True, "0": False, "yes": True, "no": False,
+              "on": True, "off": False}
+
+
 def parse_tuner_overrides(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings -> TunerConfig overrides, typed like the field's default."""
     import dataclasses
@@ -117,6 +135,14 @@ def parse_tuner_overrides(items: list[str]) -> dict:
             known = ", ".join(n for n in defaults if n != "limits")
             raise UserError(f"--tuner {item!r}: expected FIELD=VALUE with FIELD one of {known}")
         kind = type(defaults[name]) if defaults[name] is not None else int
+        if kind is bool:
+            # bool("false") is True: a boolean field takes only the words below.
+            word = text.strip().lower()
+            if word not in BOOL_WORDS:
+                raise UserError(f"--tuner {item!r}: {name} is true or false (accepted: "
+                                f"{', '.join(BOOL_WORDS)})")
+            out[name] = BOOL_WORDS[word]
+            continue
         try:
             out[name] = text.strip() if kind is str else kind(text)
         except ValueError:
@@ -133,7 +159,13 @@ def run(args) -> int:
     options = options_from_args(args, args.program, args.program)
     out = args.out or default_out_dir("tune")
     if args.transport == "modbus":
+        import logging
+
         from tools.session.runner import run_modbus_session
+
+        # pymodbus logs a failed connect through logging's last-resort handler, a raw line on
+        # stderr before our own; the link turns every failure into a LinkError we report.
+        logging.getLogger("pymodbus").addHandler(logging.NullHandler())
 
         if args.lockstep:
             raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
@@ -156,8 +188,12 @@ def run(args) -> int:
             bus.shutdown()
     if args.json:
         print(json.dumps({"scenarios": [result]}, indent=2))
-    elif not args.quiet:
+    else:
         from tools.session.report import summary_lines
-        print("\n".join(summary_lines(result)))
-        print(f"\nsession folder: {out}")
+        if args.quiet:      # no progress and no tables; how it ended and where the files are
+            print(summary_lines(result)[0])
+        else:
+            print("\n".join(summary_lines(result)))
+            print()
+        print(f"session folder: {out}")
     return 1 if result.get("status") in ("drive_fault", "tuner_error") else 0
