@@ -439,22 +439,16 @@ def decide_into(rec: DecisionRecord, m, p: TunerParams, cfg: TunerConfig,
     rec.rules_mask = mask
 
 
-_DEFAULT_TABLE: list[StiffnessTable] = []
-
-
 def decide(metrics: WindowMetrics, params: TunerParams, config: TunerConfig,
-           table: StiffnessTable | None = None, level_ceiling: int = 0,
+           table: StiffnessTable, level_ceiling: int = 0,
            trq_gain_ref: float = 0.0) -> Decision:
     """The decision for one window (reference entry point, allocates).
 
-    ``params`` must be within ``config.limits`` (the gains 1 must be > 0); ``table`` defaults
-    to the packaged 400 W table. Returns a frozen Decision whose ``params_after`` is the new
+    ``params`` must be within ``config.limits`` (the gains 1 must be > 0); ``table`` is the
+    stiffness table to decide with (``tools.stiffness.default_table()`` gives the packaged 400 W
+    table). Returns a frozen Decision whose ``params_after`` is the new
     parameter set and whose ``rules_fired``/``explain()`` say why.
     """
-    if table is None:
-        if not _DEFAULT_TABLE:
-            _DEFAULT_TABLE.append(StiffnessTable.load_default())
-        table = _DEFAULT_TABLE[0]
     rec = DecisionRecord()
     decide_into(rec, metrics, params, config, table, level_ceiling, trq_gain_ref)
     return rec.snapshot(metrics)

@@ -1,4 +1,4 @@
-"""Stiffness tables: F_table(R) of the paper's eq. 9, loaded from CSV data files.
+"""Stiffness tables: F_table(R) of the paper's eq. 9, built from the text of CSV data files.
 
 File format (``tables/*.csv``): lines starting with ``#`` are the header (provenance of every
 number); the first other line names the columns; one row per stiffness level::
@@ -10,17 +10,16 @@ Extra columns are ignored. The loader checks: the five columns exist; every valu
 number > 0; levels strictly increasing; position gain non-decreasing and velocity gain strictly
 increasing in level (so the inverse lookup is unique); integral time and torque filter
 non-increasing in level (a stiffer level never has a slower integrator or a longer filter).
-Violations raise ``TableError`` naming the file, the line and the column.
+Violations raise ``TableError`` naming the file, the line and the column. The firmware reads no
+file: ``tools.stiffness`` reads the CSV (the packaged default or a user's) and hands the text to
+``StiffnessTable.from_text``.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import math
 from bisect import bisect_right
-from importlib import resources
-from pathlib import Path
 
 from firmware_py.errors import TableError
 
@@ -30,7 +29,6 @@ POS_GAIN = 0
 SPD_GAIN = 1
 SPD_INT = 2
 TRQ_FILT = 3
-DEFAULT_TABLE = "stiffness_400w.csv"
 
 # direction each gain column must follow as the level rises: +1 non-decreasing, +2 strictly
 # increasing, -1 non-increasing
@@ -54,22 +52,7 @@ class StiffnessTable:
         self.col_min = tuple(min(c) for c in self._cols)
         self.col_max = tuple(max(c) for c in self._cols)
 
-    # --- loading -------------------------------------------------------------------------
-    @classmethod
-    def from_csv(cls, path: str | Path) -> "StiffnessTable":
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise TableError(f"{path}: cannot read stiffness table ({exc.strerror})") from exc
-        return cls.from_text(text, str(path))
-
-    @classmethod
-    def load_default(cls) -> "StiffnessTable":
-        """The packaged 400 W table (ships inside the installed ``tables`` package)."""
-        text = resources.files("tables").joinpath(DEFAULT_TABLE).read_text(encoding="utf-8")
-        return cls.from_text(text, f"tables/{DEFAULT_TABLE}")
-
+    # --- building from text (the caller reads the file: firmware reads none) -----------
     @classmethod
     def from_text(cls, text: str, source: str = "<text>") -> "StiffnessTable":
         numbered = [(i + 1, line) for i, line in enumerate(text.splitlines())
@@ -77,7 +60,7 @@ class StiffnessTable:
         if not numbered:
             raise TableError(f"{source}: no column header line and no rows")
         header_no, header_line = numbered[0]
-        header = [h.strip() for h in next(csv.reader(io.StringIO(header_line)))]
+        header = [h.strip() for h in next(csv.reader([header_line]))]
         missing = [c for c in COLUMNS if c not in header]
         if missing:
             raise TableError(
@@ -86,7 +69,7 @@ class StiffnessTable:
         index = [header.index(c) for c in COLUMNS]
         rows, line_nos = [], []
         for line_no, line in numbered[1:]:
-            cells = next(csv.reader(io.StringIO(line)))
+            cells = next(csv.reader([line]))
             row = []
             for col, i in zip(COLUMNS, index):
                 if i >= len(cells):

@@ -10,9 +10,9 @@ The rules (ours = protocol, firmware_py, drive_emulator, tables, tools, numerics
 
 - protocol imports nothing of ours but itself.
 - firmware_py imports nothing of ours but itself, no module of FIRMWARE_FORBIDDEN (bus, files,
-  clock, threads and processes, logging) and calls no open()/print()/input(). Decision on
-  ``tables``: it is data, not code, so firmware_py may not import it; reading its CSV is a file
-  read, so the one loader that does it today is listed in FIRMWARE_TABLE_LOADER (see there).
+  clock, threads and processes, logging) and calls no open()/print()/input(). ``tables`` is
+  data, not code, so firmware_py may not import it: tools.stiffness reads a table's CSV and
+  hands the text to firmware_py.tables.StiffnessTable.from_text.
 - drive_emulator imports protocol, numerics and itself; never firmware_py, tools or tables.
 - tools imports drive_emulator only where it starts an emulated drive (EMULATING_TOOLS).
 - numerics imports nothing of ours but itself (the rule holds whether or not it exists yet).
@@ -65,29 +65,10 @@ FIRMWARE_FORBIDDEN = (
 )
 FIRMWARE_FORBIDDEN_CALLS = ("open()", "print()", "input()")
 
-# firmware_py/tables.py reads the stiffness table at construction (never inside cycle()):
-# StiffnessTable.from_csv reads a path (pathlib), load_default reads the packaged CSV of the
-# `tables` package (importlib.resources) and from_text splits lines with io.StringIO. By the map
-# these reads belong in tools/, which would hand the text to StiffnessTable.from_text; that move
-# changes decide.py's lazy default table and every caller, so it is its own change. Until then
-# exactly these arrows are pinned here, and no other firmware module may read a file.
-FIRMWARE_TABLE_LOADER = {
-    ("firmware_py/tables.py", "io"),
-    ("firmware_py/tables.py", "pathlib"),
-    ("firmware_py/tables.py", "importlib.resources"),
-    ("firmware_py/tables.py", "tables"),
-}
-# Tools that still read the drive's formats from the emulator. Another branch of issue 12 moves
-# drive_emulator.log / modbus_map to protocol/ and dynamics.expm to numerics/; THE MERGE OF
-# THAT BRANCH EMPTIES THIS SET (the test below fails on an entry that no longer happens).
-KNOWN_UNTIL_MERGE = {
-    ("tools/links/canopen.py", "drive_emulator.log"),
-    ("tools/links/modbus.py", "drive_emulator.log"),
-    ("tools/links/modbus.py", "drive_emulator.modbus_map"),
-    ("tools/logs/trace.py", "drive_emulator.log"),
-    ("tools/session/loop.py", "drive_emulator.log"),
-    ("tools/model/simulate.py", "drive_emulator.dynamics"),
-}
+# Arrows exempted from the map as (importing module, target), each with its reason in a comment.
+# None today: the drive's formats are declared in protocol/, expm lives in numerics/, and the
+# stiffness table's CSV is read by tools.stiffness.
+EXEMPT: set[tuple[str, str]] = set()
 
 
 @dataclass(frozen=True)
@@ -196,9 +177,6 @@ def tree_arrows(root: Path = ROOT) -> list[Arrow]:
     return arrows
 
 
-EXEMPT = FIRMWARE_TABLE_LOADER | KNOWN_UNTIL_MERGE
-
-
 # ---- the tree --------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def arrows() -> list[Arrow]:
@@ -212,12 +190,11 @@ def test_package_keeps_the_import_map(arrows, package):
 
 
 def test_exemptions_name_arrows_that_still_exist(arrows):
-    """An entry that no longer happens must leave its set: after the merge that moves the
-    drive's formats to protocol/ and numerics/, KNOWN_UNTIL_MERGE is empty."""
+    """An exemption whose arrow no longer happens must leave EXEMPT."""
     stale = sorted((p, t) for p, t in EXEMPT
                    if not any(a.path == p and a.reaches(t) for a in arrows))
     assert not stale, ("these exempted arrows no longer exist; remove them from "
-                       f"KNOWN_UNTIL_MERGE / FIRMWARE_TABLE_LOADER: {stale}")
+                       f"EXEMPT: {stale}")
 
 
 def test_exemptions_are_all_violations():

@@ -9,6 +9,7 @@ from firmware_py.config import TunerConfig
 from firmware_py.errors import TunerError
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools.stiffness import default_table
 
 
 def check_handshake(fb: AutoTuner) -> None:
@@ -43,7 +44,7 @@ def run_cycles(fb: AutoTuner, n: int, ack: bool = False, **inputs) -> list[dict]
 
 @pytest.fixture(scope="session")
 def table() -> StiffnessTable:
-    return StiffnessTable.load_default()
+    return default_table()
 
 
 @pytest.fixture

@@ -196,12 +196,6 @@ def test_outputs_clamped_to_drive_limits():
     assert d.params_after.pos_cmd_filter == 1.5
 
 
-def test_decide_without_table_uses_packaged_table(table):
-    m = M(zcr=0.2)
-    assert decide(m, TunerParams(), CFG).params_after == decide(m, TunerParams(), CFG,
-                                                                 table).params_after
-
-
 def test_explain_names_regime_rules_and_changes():
     text = D(M(zcr=0.15, torque_factor=1.3, high_count=40)).explain()
     assert "regime OSCILLATION" in text

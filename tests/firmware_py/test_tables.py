@@ -10,6 +10,7 @@ import pytest
 
 from firmware_py.errors import TableError
 from firmware_py.tables import POS_GAIN, SPD_GAIN, SPD_INT, TRQ_FILT, StiffnessTable
+from tools.stiffness import table_from_csv
 
 HEADER = "level,pos_gain_per_s,spd_gain_hz,spd_int_ms,trq_filt_ms\n"
 # a small hand-made table with uneven level spacing
@@ -23,7 +24,7 @@ def write(tmp_path: Path, text: str) -> Path:
 
 
 def test_lookup_exact_at_breakpoints(tmp_path):
-    t = StiffnessTable.from_csv(write(tmp_path, "# source: hand-made\n" + SMALL))
+    t = table_from_csv(write(tmp_path, "# source: hand-made\n" + SMALL))
     assert t.levels == (1.0, 3.0, 7.0)
     assert t.lookup(1) == (10.0, 20.0, 100.0, 2.0)
     assert t.lookup(3) == (20.0, 40.0, 60.0, 1.0)
@@ -31,7 +32,7 @@ def test_lookup_exact_at_breakpoints(tmp_path):
 
 
 def test_lookup_linear_between_breakpoints(tmp_path):
-    t = StiffnessTable.from_csv(write(tmp_path, SMALL))
+    t = table_from_csv(write(tmp_path, SMALL))
     # level 2 is halfway between 1 and 3; level 4 is a quarter of the way from 3 to 7
     assert t.lookup(2) == pytest.approx((15.0, 30.0, 80.0, 1.5))
     assert t.lookup(4) == pytest.approx((25.0, 55.0, 50.0, 0.85))
@@ -39,13 +40,13 @@ def test_lookup_linear_between_breakpoints(tmp_path):
 
 
 def test_lookup_clamps_outside_the_table(tmp_path):
-    t = StiffnessTable.from_csv(write(tmp_path, SMALL))
+    t = table_from_csv(write(tmp_path, SMALL))
     assert t.lookup(-5) == (10.0, 20.0, 100.0, 2.0)
     assert t.lookup(99) == (40.0, 100.0, 20.0, 0.4)
 
 
 def test_inverse_lookup_gives_fractional_level_and_clamps(tmp_path):
-    t = StiffnessTable.from_csv(write(tmp_path, SMALL))
+    t = table_from_csv(write(tmp_path, SMALL))
     assert t.level_of_spd_gain(40.0) == 3.0
     assert t.level_of_spd_gain(30.0) == pytest.approx(2.0)
     assert t.level_of_spd_gain(70.0) == pytest.approx(5.0)
@@ -56,20 +57,20 @@ def test_inverse_lookup_gives_fractional_level_and_clamps(tmp_path):
 def test_extra_columns_and_column_order_are_accepted(tmp_path):
     text = ("note,trq_filt_ms,level,spd_int_ms,spd_gain_hz,pos_gain_per_s\n"
             "a,2.0,1,100,20,10\nb,1.0,3,60,40,20\n")
-    t = StiffnessTable.from_csv(write(tmp_path, text))
+    t = table_from_csv(write(tmp_path, text))
     assert t.lookup(3) == (20.0, 40.0, 60.0, 1.0)
 
 
 def test_unsorted_levels_raise_clear_error(tmp_path):
     text = HEADER + "3,20,40,60,1.0\n1,10,20,100,2.0\n"
     with pytest.raises(TableError, match=r"line 3: levels must be strictly increasing.*sort"):
-        StiffnessTable.from_csv(write(tmp_path, text))
+        table_from_csv(write(tmp_path, text))
 
 
 def test_duplicate_level_raises(tmp_path):
     text = HEADER + "1,10,20,100,2.0\n1,20,40,60,1.0\n"
     with pytest.raises(TableError, match="strictly increasing"):
-        StiffnessTable.from_csv(write(tmp_path, text))
+        table_from_csv(write(tmp_path, text))
 
 
 @pytest.mark.parametrize("row2, column", [
@@ -81,34 +82,34 @@ def test_duplicate_level_raises(tmp_path):
 def test_non_monotone_column_raises_naming_column(tmp_path, row2, column):
     text = HEADER + "1,10,20,100,2.0\n" + row2 + "\n"
     with pytest.raises(TableError, match=f"line 3: column {column} must"):
-        StiffnessTable.from_csv(write(tmp_path, text))
+        table_from_csv(write(tmp_path, text))
 
 
 def test_missing_column_raises_naming_it(tmp_path):
     text = "level,pos_gain_per_s,spd_gain_hz,spd_int_ms\n1,10,20,100\n2,20,40,60\n"
     with pytest.raises(TableError, match="missing column.*trq_filt_ms"):
-        StiffnessTable.from_csv(write(tmp_path, text))
+        table_from_csv(write(tmp_path, text))
 
 
 @pytest.mark.parametrize("bad", ["0", "-1.0", "nan", "inf"])
 def test_non_positive_or_non_finite_value_raises(tmp_path, bad):
     text = HEADER + f"1,10,20,100,{bad}\n2,20,40,60,1.0\n"
     with pytest.raises(TableError, match="line 2: column trq_filt_ms must be a finite number > 0"):
-        StiffnessTable.from_csv(write(tmp_path, text))
+        table_from_csv(write(tmp_path, text))
 
 
 def test_non_number_and_short_row_raise(tmp_path):
     with pytest.raises(TableError, match="'fast' is not a number"):
-        StiffnessTable.from_csv(write(tmp_path, HEADER + "1,10,fast,100,2\n2,20,40,60,1\n"))
+        table_from_csv(write(tmp_path, HEADER + "1,10,fast,100,2\n2,20,40,60,1\n"))
     with pytest.raises(TableError, match="no value for column trq_filt_ms"):
-        StiffnessTable.from_csv(write(tmp_path, HEADER + "1,10,20,100\n2,20,40,60,1\n"))
+        table_from_csv(write(tmp_path, HEADER + "1,10,20,100\n2,20,40,60,1\n"))
 
 
 def test_missing_file_and_single_row_raise(tmp_path):
     with pytest.raises(TableError, match="cannot read"):
-        StiffnessTable.from_csv(tmp_path / "absent.csv")
+        table_from_csv(tmp_path / "absent.csv")
     with pytest.raises(TableError, match="at least 2 rows"):
-        StiffnessTable.from_csv(write(tmp_path, HEADER + "1,10,20,100,2\n"))
+        table_from_csv(write(tmp_path, HEADER + "1,10,20,100,2\n"))
 
 
 # ---- the packaged 400 W table ---------------------------------------------------------------

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drive_emulator.zhao import ZhaoDrive, ZhaoParams, frequency_response
-from firmware_py.tables import StiffnessTable
+from tools.stiffness import default_table
 from tools.cli import main
 from tools.model import IdentError
 from tools.model.flow import comparison_rows, reduction_vs_zn
@@ -108,7 +108,7 @@ def test_velocity_bandwidth_is_where_the_true_response_is_3db_down(load):
 
 
 def test_heuristic_set_is_the_tables_position_gain_at_the_bandwidths_level():
-    table = StiffnessTable.load_default()
+    table = default_table()
     gains, info = heuristic_gains(_true_plant(), 1.6e-3, table)
     # The table's design rule: position gain [1/s] is 2/3 of the velocity gain [Hz] (rounded
     # to 0.1 per row), and the level's velocity gain equals the bandwidth.

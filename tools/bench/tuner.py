@@ -22,6 +22,7 @@ from firmware_py.decide import decide
 from firmware_py.metrics import window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools.stiffness import default_table
 
 
 def _measure_block(cfg: TunerConfig, table: StiffnessTable, evaluations: int):
@@ -63,7 +64,7 @@ def run(quick: bool) -> dict:
     evaluations = 20 if quick else 150
     ref_reps = 30 if quick else 300
     decide_reps = 2000 if quick else 20000
-    table = StiffnessTable.load_default()
+    table = default_table()
     cfg = TunerConfig(hold_to_converge=10**9, max_windows=10**9)
     rng = np.random.default_rng(2)
     collect, evaluate, n_collect, n_eval = _measure_block(cfg, table, evaluations)

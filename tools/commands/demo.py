@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
-from tools.commands.plantfile import load_plant
+from tools.emulated.plantfile import load_plant
 from tools.commands.tune import add_session_arguments, load_profile, options_from_args
 
 if TYPE_CHECKING:          # annotations only; imported where used

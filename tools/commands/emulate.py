@@ -17,7 +17,7 @@ from pathlib import Path
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
 from tools.commands.busargs import add_bus_arguments, open_bus
-from tools.commands.plantfile import load_plant
+from tools.emulated.plantfile import load_plant
 from tools.errors import JobError, UserError
 
 # drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from firmware_py.tables import StiffnessTable
+from tools.stiffness import default_table
 from tools.model import IdentError
 from tools.model.simulate import Gains, PlantModel
 
@@ -48,7 +49,7 @@ def velocity_bandwidth_hz(plant: PlantModel, load_inertia_kgm2: float = 0.0) -> 
 def heuristic_gains(plant: PlantModel, load_inertia_kgm2: float = 0.0,
                     table: StiffnessTable | None = None) -> tuple[Gains, dict]:
     """(Gains, how they were chosen): Kp from the stiffness table at the bandwidth's level."""
-    table = table if table is not None else StiffnessTable.load_default()
+    table = table if table is not None else default_table()
     bw = velocity_bandwidth_hz(plant, load_inertia_kgm2)
     level = table.level_of_spd_gain(bw)
     pos_gain, spd_gain, _, _ = table.lookup(level)

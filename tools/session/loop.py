@@ -39,6 +39,7 @@ from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools.stiffness import default_table
 from tools.errors import ToolsError
 from tools.logs.atomic import atomic_write_json, atomic_write_text
 from tools.links.base import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
@@ -167,7 +168,7 @@ class TuningSession:
         self.opt = options
         self.out = Path(out_dir)
         self.progress = progress or (lambda line: None)
-        self.table = table or StiffnessTable.load_default()
+        self.table = table or default_table()
         overrides = dict(profile.tuner)
         overrides.update(options.tuner_overrides)
         overrides["window_n"] = options.window
