@@ -100,7 +100,8 @@ def test_validate_command_refuses_a_model_file_given_as_gains(demo, capsys):
     assert "not a gains file" in capsys.readouterr().err
 
 
-def test_validate_command_fails_naming_a_set_that_does_not_settle(tmp_path, capsys):
+def test_validate_command_fails_naming_a_set_that_does_not_settle(tmp_path, capsys,
+                                                                   emulated_drive):
     from drive_emulator.zhao import ZhaoParams, transfer_function
     from tools.model.simulate import PlantModel
     from tools.model.zn import ultimate_gain
@@ -116,15 +117,10 @@ def test_validate_command_fails_naming_a_set_that_does_not_settle(tmp_path, caps
                       "trajectories": [{"name": "adept_0deg", "weight": 0.5},
                                        {"name": "adept_30deg", "weight": 0.5}]}}
     (tmp_path / "gains.json").write_text(json.dumps(doc))
-    channel = f"validate-cli-{next(_channels)}"
-    emulator, bus = _zhao_emulator(channel, load=0.0)
-    try:
-        rc = main(["validate", "-i", "virtual", "-c", channel, "-n", "2", "--lockstep",
-                   "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic",
-                   "-q"])
-    finally:
-        emulator.stop()
-        bus.shutdown()
+    plant = Plant.from_dict({"model": {"kind": "zhao"}, "zhao": {"load_inertia_kgm2": 0.0}})
+    drive = emulated_drive("validate-cli", node_id=2, plant=plant, timing="sync")
+    rc = main(["validate", "-i", "virtual", "-c", drive.channel, "-n", "2", "--lockstep",
+               "--gains", str(tmp_path / "gains.json"), "--sets", "fibonacci,heuristic", "-q"])
     assert rc == 1
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1
