@@ -137,6 +137,7 @@ def test_demo_identify_on_the_cascade_plant_never_passes_a_set_that_does_not_set
         [sys.executable, "-m", "tools.cli", "demo", "--scenario", "identify", "--plant",
          "drive_emulator/default_plant.toml", "--json", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=240)
+    assert proc.stdout, proc.stderr
     doc = json.loads(proc.stdout)
     unsettled = [c["name"] for c in doc["comparison"] if not math.isfinite(c["settling_ms"])]
     assert (proc.returncode == 0) == (not unsettled), proc.stderr
