@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import contextlib
 import queue
+import struct
 import threading
 import time
 from dataclasses import dataclass
 from enum import IntEnum
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Callable
 
 from protocol import formats as f
@@ -37,20 +39,59 @@ if TYPE_CHECKING:  # pragma: no cover
 
 MAX_SEGMENTED_BYTES = 65536  # largest segmented download the server buffers
 
+# The members as namespace attributes for the per-frame code: in CPython 3.11 reading an Enum
+# member through its class (ServerCommand.ABORT) costs about 0.15 us, and a frame takes several.
+_CCS = SimpleNamespace(**f.ClientCommand.__members__)
+_SCS = SimpleNamespace(**f.ServerCommand.__members__)
 
-# --- frame builders (8 bytes each) ------------------------------------------------
+
+# --- the hot frames, without construct ------------------------------------------------
+# Every request and response of an expedited or segmented transfer and every block segment is
+# packed and unpacked here with struct: construct takes tens of microseconds per frame, more
+# than the rest of a request's service. The construct formats in protocol/formats.py stay the
+# specification; tests/protocol/test_sdo_fastpath.py holds each function below to its format,
+# byte for byte, refusals included. A value a fast builder cannot pack goes to construct,
+# which raises FrameError as before.
+_MUX = struct.Struct("<BHB")          # command byte, index, sub-index (SDO_ADDRESSED, padded)
+_MUX_DATA = struct.Struct("<BHB4s")   # SDO_INITIATE
+_MUX_CODE = struct.Struct("<BHBL")    # SDO_ABORT
+_CMD_DATA = struct.Struct("<B7s")     # SDO_SEGMENT, SDO_BLOCK_SEGMENT
+_ZEROS = bytes(7)
+# command byte of an expedited initiate upload response by data length: scs 2, n, e=1, s=1
+_EXPEDITED_UPLOAD = {k: 2 << 5 | (4 - k) << 2 | 0b11 for k in range(1, 5)}
+
+
+def _frame_error(fmt, frame: bytes) -> FrameError:
+    """The FrameError construct gives for ``frame`` (called once the fast path refused it)."""
+    try:
+        f.parse(fmt, frame)
+    except FrameError as exc:
+        return exc
+    raise AssertionError(f"fast path refused a frame construct accepts: {frame.hex()}")
+
+
 def build_abort(index: int, sub: int, code: int) -> bytes:
-    return f.build(f.SDO_ABORT, dict(command=dict(), index=index, subindex=sub, code=code))
+    try:
+        return _MUX_CODE.pack(0x80, index, sub, code)
+    except struct.error:
+        return f.build(f.SDO_ABORT, dict(command=dict(), index=index, subindex=sub, code=code))
+
+
+def _build_addressed(cs_: int, index: int, sub: int) -> bytes:
+    if 0 <= cs_ <= 7:
+        try:
+            return _MUX.pack(cs_ << 5, index, sub) + _ZEROS[:4]
+        except struct.error:
+            pass
+    return f.build(f.SDO_ADDRESSED, dict(command=dict(cs=cs_), index=index, subindex=sub))
 
 
 def build_initiate_upload_request(index: int, sub: int) -> bytes:
-    return f.build(f.SDO_ADDRESSED, dict(command=dict(cs=f.ClientCommand.INITIATE_UPLOAD),
-                                         index=index, subindex=sub))
+    return _build_addressed(_CCS.INITIATE_UPLOAD, index, sub)
 
 
 def build_initiate_download_response(index: int, sub: int) -> bytes:
-    return f.build(f.SDO_ADDRESSED, dict(command=dict(cs=f.ServerCommand.INITIATE_DOWNLOAD),
-                                         index=index, subindex=sub))
+    return _build_addressed(_SCS.INITIATE_DOWNLOAD, index, sub)
 
 
 def build_initiate(cs_: int, index: int, sub: int, data: bytes | None, size: int | None) -> bytes:
@@ -62,25 +103,99 @@ def build_initiate(cs_: int, index: int, sub: int, data: bytes | None, size: int
     if data is not None:
         if not 1 <= len(data) <= 4:
             raise FrameError(f"expedited data is 1..4 bytes, got {len(data)}")
-        cmd = dict(cs=cs_, n=4 - len(data), e=True, s=True)
+        n, e, s = 4 - len(data), True, True
         payload = bytes(data).ljust(4, b"\x00")
     else:
-        cmd = dict(cs=cs_, n=0, e=False, s=size is not None)
+        n, e, s = 0, False, size is not None
         payload = (size or 0).to_bytes(4, "little")
-    return f.build(f.SDO_INITIATE, dict(command=cmd, index=index, subindex=sub, data=payload))
+    if 0 <= cs_ <= 7:
+        try:
+            return _MUX_DATA.pack(cs_ << 5 | n << 2 | e << 1 | s, index, sub, payload)
+        except struct.error:
+            pass
+    return f.build(f.SDO_INITIATE, dict(command=dict(cs=cs_, n=n, e=e, s=s), index=index,
+                                        subindex=sub, data=payload))
 
 
 def build_segment(cs_: int, toggle: int, chunk: bytes, last: bool) -> bytes:
     """Download segment request (cs 0) or upload segment response (cs 0): up to 7 bytes."""
     if len(chunk) > 7:
         raise FrameError(f"a segment carries at most 7 bytes, got {len(chunk)}")
+    if 0 <= cs_ <= 7 and toggle in (0, 1):
+        return (cs_ << 5 | toggle << 4 | (7 - len(chunk)) << 1 | bool(last)).to_bytes(1, "little") \
+            + bytes(chunk) + _ZEROS[len(chunk):]
     return f.build(f.SDO_SEGMENT, dict(command=dict(cs=cs_, t=toggle, n=7 - len(chunk), c=last),
                                        data=bytes(chunk).ljust(7, b"\x00")))
 
 
 def build_toggle(cs_: int, toggle: int) -> bytes:
     """Upload segment request (cs 3) or download segment response (cs 1)."""
+    if 0 <= cs_ <= 7 and toggle in (0, 1):
+        return (cs_ << 5 | toggle << 4).to_bytes(1, "little") + _ZEROS
     return f.build(f.SDO_TOGGLE, dict(command=dict(cs=cs_, t=toggle)))
+
+
+def build_block_segment(seqno: int, chunk: bytes, last: bool) -> bytes:
+    """One segment of a block (both directions): sequence number 1..127, up to 7 bytes."""
+    if len(chunk) > 7:
+        raise FrameError(f"a segment carries at most 7 bytes, got {len(chunk)}")
+    if 0 <= seqno <= 127:
+        return (bool(last) << 7 | seqno).to_bytes(1, "little") + bytes(chunk) + _ZEROS[len(chunk):]
+    return f.build(f.SDO_BLOCK_SEGMENT, dict(header=dict(c=last, seqno=seqno),
+                                             data=bytes(chunk).ljust(7, b"\x00")))
+
+
+def parse_initiate(frame: bytes) -> tuple[int, int, bool, bool, int, int, bytes]:
+    """SDO_INITIATE as (cs, n, e, s, index, subindex, data)."""
+    try:
+        cmd, index, sub, data = _MUX_DATA.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_INITIATE, frame) from None
+    return cmd >> 5, (cmd >> 2) & 3, bool(cmd & 2), bool(cmd & 1), index, sub, data
+
+
+def parse_addressed(frame: bytes) -> tuple[int, int, int]:
+    """SDO_ADDRESSED as (cs, index, subindex)."""
+    if len(frame) != 8:
+        raise _frame_error(f.SDO_ADDRESSED, frame)
+    cmd, index, sub = _MUX.unpack_from(frame)
+    return cmd >> 5, index, sub
+
+
+def parse_segment(frame: bytes) -> tuple[int, int, int, bool, bytes]:
+    """SDO_SEGMENT as (cs, t, n, c, data)."""
+    try:
+        cmd, data = _CMD_DATA.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_SEGMENT, frame) from None
+    return cmd >> 5, (cmd >> 4) & 1, (cmd >> 1) & 7, bool(cmd & 1), data
+
+
+def parse_toggle(frame: bytes) -> tuple[int, int]:
+    """SDO_TOGGLE as (cs, t)."""
+    if len(frame) != 8:
+        raise _frame_error(f.SDO_TOGGLE, frame)
+    return frame[0] >> 5, (frame[0] >> 4) & 1
+
+
+def parse_abort(frame: bytes) -> tuple[int, int, int]:
+    """SDO_ABORT as (index, subindex, code); a command specifier other than 4 is refused."""
+    try:
+        cmd, index, sub, code = _MUX_CODE.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_ABORT, frame) from None
+    if cmd >> 5 != _CCS.ABORT:
+        raise _frame_error(f.SDO_ABORT, frame)
+    return index, sub, code
+
+
+def parse_block_segment(frame: bytes) -> tuple[bool, int, bytes]:
+    """SDO_BLOCK_SEGMENT as (c, seqno, data)."""
+    try:
+        header, data = _CMD_DATA.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_BLOCK_SEGMENT, frame) from None
+    return bool(header & 0x80), header & 0x7F, data
 
 
 def crc16_ccitt(data: bytes, crc: int = 0) -> int:
@@ -132,6 +247,14 @@ class _State:
     seq: int = 0               # block download: last segment received in sequence
 
 
+_KIND = SimpleNamespace(**_Transfer.__members__)   # see _CCS
+
+
+# no transfer open; never changed in place (every service checks the kind before it writes to
+# the state), so one instance serves every idle moment
+_IDLE = _State()
+
+
 class SdoServer:
     """The device side of one SDO channel: one request payload in, one response out."""
 
@@ -155,20 +278,20 @@ class SdoServer:
         self.node_id = check_node_id(node_id)
         self.rx_cobid = sdo_rx_cobid(node_id)
         self.tx_cobid = sdo_tx_cobid(node_id)
-        self._s = _State()
+        self._s = _IDLE
         self._lock = threading.Lock()
         self.last_exception: BaseException | None = None  # an unexpected hook error, for debugging
 
     @property
     def busy(self) -> bool:
         """True while a segmented or block transfer is open."""
-        return self._s.kind is not _Transfer.IDLE
+        return self._s.kind is not _KIND.IDLE
 
     @property
     def receiving_block(self) -> bool:
         """True while block download segments are expected: CiA 301 answers only the
         last segment of each block, so most of these frames get no response."""
-        return self._s.kind is _Transfer.BLOCK_DOWNLOAD
+        return self._s.kind is _KIND.BLOCK_DOWNLOAD
 
     def handle(self, data: bytes) -> bytes | None:
         """Answer one request (the payload of COB-ID 0x600+id) with at most one frame.
@@ -176,9 +299,9 @@ class SdoServer:
         Never raises. Block upload requests get abort 0x05040001 (use handle_all).
         """
         data = bytes(data)
-        if len(data) == 8 and data[0] >> 5 == f.ClientCommand.BLOCK_UPLOAD:
+        if len(data) == 8 and data[0] >> 5 == _CCS.BLOCK_UPLOAD:
             with self._lock:
-                self._s = _State()
+                self._s = _IDLE
                 return build_abort(int.from_bytes(data[1:3], "little"), data[3],
                                    SdoAbortCode.INVALID_COMMAND)
         frames = self.handle_all(data)
@@ -189,19 +312,19 @@ class SdoServer:
         whole block of a block upload). Never raises."""
         with self._lock:
             now = self._clock()
-            if self._s.kind is not _Transfer.IDLE and now - self._last_s > self.timeout_s:
-                self._s = _State()
+            if self._s.kind is not _KIND.IDLE and now - self._last_s > self.timeout_s:
+                self._s = _IDLE
                 self.expired_transfers += 1
             self._last_s = now
             try:
                 out = self._handle(bytes(data))
             except SdoAbortError as exc:
-                self._s = _State()
+                self._s = _IDLE
                 return [build_abort(exc.index, exc.subindex, exc.code)]
             except Exception as exc:  # a hook's bug must not reach the bus
                 self.last_exception = exc
                 index, sub = self._s.index, self._s.sub
-                self._s = _State()
+                self._s = _IDLE
                 return [build_abort(index, sub, SdoAbortCode.GENERAL)]
         if out is None:
             return []
@@ -210,109 +333,103 @@ class SdoServer:
     def _abort(self, code: int, index: int | None = None, sub: int | None = None) -> bytes:
         index = self._s.index if index is None else index
         sub = self._s.sub if sub is None else sub
-        self._s = _State()
+        self._s = _IDLE
         return build_abort(index, sub, code)
 
     def _handle(self, data: bytes) -> bytes | None:
         # during a block download every frame is a segment (c | seqno), except 0x80:
         # sequence number 0 does not exist, so that byte is the client's abort
-        if self._s.kind is _Transfer.BLOCK_DOWNLOAD and data and data[0] != 0x80:
+        if self._s.kind is _KIND.BLOCK_DOWNLOAD and data and data[0] != 0x80:
             return self._block_download_segment(data)
         if not data:
             return self._abort(SdoAbortCode.INVALID_COMMAND, 0, 0)
         ccs = data[0] >> 5
-        if ccs == f.ClientCommand.ABORT:
-            self._s = _State()
+        if ccs == _CCS.ABORT:
+            self._s = _IDLE
             return None
         if len(data) != 8:
             index = int.from_bytes(data[1:3], "little") if len(data) >= 3 else 0
             sub = data[3] if len(data) >= 4 else 0
             return self._abort(SdoAbortCode.INVALID_COMMAND, index, sub)
-        if ccs == f.ClientCommand.INITIATE_DOWNLOAD:
-            return self._initiate_download(f.parse(f.SDO_INITIATE, data))
-        if ccs == f.ClientCommand.DOWNLOAD_SEGMENT:
-            return self._download_segment(f.parse(f.SDO_SEGMENT, data))
-        if ccs == f.ClientCommand.INITIATE_UPLOAD:
-            return self._initiate_upload(f.parse(f.SDO_ADDRESSED, data))
-        if ccs == f.ClientCommand.UPLOAD_SEGMENT:
-            return self._upload_segment(f.parse(f.SDO_TOGGLE, data))
-        if ccs == f.ClientCommand.BLOCK_UPLOAD:
-            return self._block_upload(data)
-        if ccs == f.ClientCommand.BLOCK_DOWNLOAD:
-            return self._block_download(data)
-        # the undefined 7
+        return self._SERVICES[ccs](self, data)
+
+    def _undefined(self, data: bytes) -> bytes:   # ccs 7
         index = int.from_bytes(data[1:3], "little")
         return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
 
+    def _initiate_upload(self, data: bytes) -> bytes:
+        _cs, index, sub = parse_addressed(data)
+        return self._initiate_upload_of(index, sub)
+
     # --- download ------------------------------------------------------------
-    def _initiate_download(self, req) -> bytes:
-        index, sub, cmd = req.index, req.subindex, req.command
+    def _initiate_download(self, data: bytes) -> bytes:
+        _cs, n, e, s, index, sub, req_data = parse_initiate(data)
         self._s = _State(index=index, sub=sub)
         entry = self.od.check_writable(index, sub)
-        if cmd.e:
-            if cmd.s:
-                payload = req.data[: 4 - cmd.n]
+        if e:
+            if s:
+                payload = req_data[: 4 - n]
             else:  # size not indicated: the object's own size, else all 4 bytes
                 size = type_size(entry.data_type)
-                payload = req.data[:size] if size is not None and size <= 4 else req.data
+                payload = req_data[:size] if size is not None and size <= 4 else req_data
             self.od.write_raw(index, sub, payload)
-            self._s = _State()
+            self._s = _IDLE
             return build_initiate_download_response(index, sub)
-        size = int.from_bytes(req.data, "little") if cmd.s else None
+        size = int.from_bytes(req_data, "little") if s else None
         fixed = type_size(entry.data_type)
         if size is not None and fixed is not None and size != fixed:
             code = SdoAbortCode.LENGTH_TOO_HIGH if size > fixed else SdoAbortCode.LENGTH_TOO_LOW
             raise SdoAbortError(code, index, sub)
         if size is not None and size > MAX_SEGMENTED_BYTES:
             raise SdoAbortError(SdoAbortCode.OUT_OF_MEMORY, index, sub)
-        self._s = _State(_Transfer.DOWNLOAD, index, sub, 0, size, bytearray())
+        self._s = _State(_KIND.DOWNLOAD, index, sub, 0, size, bytearray())
         return build_initiate_download_response(index, sub)
 
-    def _download_segment(self, req) -> bytes:
+    def _download_segment(self, data: bytes) -> bytes:
+        _cs, t, n, c, chunk = parse_segment(data)
         s = self._s
-        if s.kind is not _Transfer.DOWNLOAD:
+        if s.kind is not _KIND.DOWNLOAD:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
-        if req.command.t != s.toggle:
+        if t != s.toggle:
             return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
-        s.buffer += req.data[: 7 - req.command.n]
+        s.buffer += chunk[: 7 - n]
         if len(s.buffer) > (s.size if s.size is not None else MAX_SEGMENTED_BYTES):
             code = SdoAbortCode.LENGTH_MISMATCH if s.size is not None else SdoAbortCode.OUT_OF_MEMORY
             return self._abort(code)
         toggle = s.toggle
-        if req.command.c:
+        if c:
             if s.size is not None and len(s.buffer) != s.size:
                 return self._abort(SdoAbortCode.LENGTH_MISMATCH)
             self.od.write_raw(s.index, s.sub, bytes(s.buffer))
-            self._s = _State()
+            self._s = _IDLE
         else:
             s.toggle ^= 1
-        return build_toggle(f.ServerCommand.DOWNLOAD_SEGMENT, toggle)
+        return build_toggle(_SCS.DOWNLOAD_SEGMENT, toggle)
 
     # --- upload --------------------------------------------------------------
-    def _initiate_upload(self, req) -> bytes:
-        return self._initiate_upload_of(req.index, req.subindex)
-
     def _initiate_upload_of(self, index: int, sub: int) -> bytes:
         self._s = _State(index=index, sub=sub)
         data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
         if 1 <= len(data) <= 4:
-            self._s = _State()
-            return build_initiate(f.ServerCommand.INITIATE_UPLOAD, index, sub, data, None)
-        self._s = _State(_Transfer.UPLOAD, index, sub, 0, len(data), None, data, 0)
-        return build_initiate(f.ServerCommand.INITIATE_UPLOAD, index, sub, None, len(data))
+            self._s = _IDLE
+            # build_initiate(INITIATE_UPLOAD, index, sub, data, None) without its checks
+            return _MUX_DATA.pack(_EXPEDITED_UPLOAD[len(data)], index, sub, data.ljust(4, b"\x00"))
+        self._s = _State(_KIND.UPLOAD, index, sub, 0, len(data), None, data, 0)
+        return build_initiate(_SCS.INITIATE_UPLOAD, index, sub, None, len(data))
 
-    def _upload_segment(self, req) -> bytes:
+    def _upload_segment(self, data: bytes) -> bytes:
+        _cs, t = parse_toggle(data)
         s = self._s
-        if s.kind is not _Transfer.UPLOAD:
+        if s.kind is not _KIND.UPLOAD:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
-        if req.command.t != s.toggle:
+        if t != s.toggle:
             return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
         chunk = s.data[s.offset : s.offset + 7]
         s.offset += len(chunk)
         last = s.offset >= len(s.data)
-        frame = build_segment(f.ServerCommand.UPLOAD_SEGMENT, s.toggle, chunk, last)
+        frame = build_segment(_SCS.UPLOAD_SEGMENT, s.toggle, chunk, last)
         if last:
-            self._s = _State()
+            self._s = _IDLE
         else:
             s.toggle ^= 1
         return frame
@@ -332,13 +449,13 @@ class SdoServer:
                 raise SdoAbortError(code, index, sub)
             if size is not None and size > MAX_SEGMENTED_BYTES:
                 raise SdoAbortError(SdoAbortCode.OUT_OF_MEMORY, index, sub)
-            self._s = _State(_Transfer.BLOCK_DOWNLOAD, index, sub, size=size, buffer=bytearray(),
+            self._s = _State(_KIND.BLOCK_DOWNLOAD, index, sub, size=size, buffer=bytearray(),
                              blksize=self.block_size, crc=req.command.cc)
             return f.build(f.SDO_BLOCK_DOWNLOAD_RESPONSE, dict(
                 command=dict(sc=True, subcommand=f.BlockDownloadCommand.INITIATE),
                 index=index, subindex=sub, blksize=self.block_size))
         s = self._s
-        if s.kind is not _Transfer.BLOCK_DOWNLOAD_END:
+        if s.kind is not _KIND.BLOCK_DOWNLOAD_END:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
         end = f.parse(f.SDO_BLOCK_DOWNLOAD_END, data)
         if end.command.n > len(s.buffer):
@@ -349,7 +466,7 @@ class SdoServer:
         if s.crc and crc16_ccitt(value) != end.crc:
             return self._abort(SdoAbortCode.CRC_ERROR)
         self.od.write_raw(s.index, s.sub, value)
-        self._s = _State()
+        self._s = _IDLE
         return f.build(f.SDO_BLOCK_DOWNLOAD_ACK, dict(
             command=dict(subcommand=f.BlockDownloadCommand.END), ackseq=0, blksize=0))
 
@@ -357,20 +474,20 @@ class SdoServer:
         s = self._s
         if len(data) != 8:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
-        seg = f.parse(f.SDO_BLOCK_SEGMENT, data)
-        if seg.header.seqno == s.seq + 1:   # out-of-sequence segments are dropped
+        last, seqno, chunk = parse_block_segment(data)
+        if seqno == s.seq + 1:   # out-of-sequence segments are dropped
             s.seq += 1
-            s.buffer += seg.data
-            s.block_last = seg.header.c
+            s.buffer += chunk
+            s.block_last = last
             if len(s.buffer) > MAX_SEGMENTED_BYTES + 7:
                 return self._abort(SdoAbortCode.OUT_OF_MEMORY)
-        if not (seg.header.c or seg.header.seqno >= s.blksize):
+        if not (last or seqno >= s.blksize):
             return None   # the block goes on: no answer
         ack = f.build(f.SDO_BLOCK_DOWNLOAD_ACK, dict(
             command=dict(subcommand=f.BlockDownloadCommand.ACKNOWLEDGE), ackseq=s.seq,
             blksize=s.blksize))
-        if s.block_last and s.seq > 0 and seg.header.seqno == s.seq:
-            s.kind = _Transfer.BLOCK_DOWNLOAD_END
+        if s.block_last and s.seq > 0 and seqno == s.seq:
+            s.kind = _KIND.BLOCK_DOWNLOAD_END
         s.seq = 0
         return ack
 
@@ -387,17 +504,17 @@ class SdoServer:
             value = self.od.read_raw(index, sub)
             if req.pst and len(value) <= req.pst:   # protocol switch: answer as a normal upload
                 return self._initiate_upload_of(index, sub)
-            self._s = _State(_Transfer.BLOCK_UPLOAD_INIT, index, sub, size=len(value), data=value,
+            self._s = _State(_KIND.BLOCK_UPLOAD_INIT, index, sub, size=len(value), data=value,
                              blksize=req.blksize, crc=req.command.cc)
             return f.build(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, dict(
                 command=dict(sc=True, s=True), index=index, subindex=sub, size=len(value)))
         cmd = f.parse(f.SDO_BLOCK_UPLOAD_COMMAND, data)
         if sub_cmd == f.BlockUploadCommand.START:
-            if s.kind is not _Transfer.BLOCK_UPLOAD_INIT:
+            if s.kind is not _KIND.BLOCK_UPLOAD_INIT:
                 return self._abort(SdoAbortCode.INVALID_COMMAND)
             return self._send_block(0)
         if sub_cmd == f.BlockUploadCommand.ACKNOWLEDGE:
-            if s.kind is not _Transfer.BLOCK_UPLOAD:
+            if s.kind is not _KIND.BLOCK_UPLOAD:
                 return self._abort(SdoAbortCode.INVALID_COMMAND)
             if cmd.ackseq > s.block_sent:
                 return self._abort(SdoAbortCode.INVALID_SEQUENCE)
@@ -407,14 +524,14 @@ class SdoServer:
             if cmd.ackseq == s.block_sent and s.block_last:
                 n = (7 - len(s.data) % 7) % 7 if s.data else 7
                 crc = crc16_ccitt(s.data) if s.crc else 0
-                s.kind = _Transfer.BLOCK_UPLOAD_END
+                s.kind = _KIND.BLOCK_UPLOAD_END
                 return f.build(f.SDO_BLOCK_UPLOAD_END, dict(command=dict(n=n), crc=crc))
             # the next block, or a retransmission from the first segment not acknowledged
             return self._send_block(s.block_start + 7 * cmd.ackseq)
         # END: the client's end response closes the transfer, no answer
-        if s.kind is not _Transfer.BLOCK_UPLOAD_END:
+        if s.kind is not _KIND.BLOCK_UPLOAD_END:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
-        self._s = _State()
+        self._s = _IDLE
         return None
 
     def _send_block(self, start: int) -> list[bytes]:
@@ -426,13 +543,16 @@ class SdoServer:
             chunk = s.data[pos : pos + 7]
             pos += 7
             last = pos >= len(s.data)
-            frames.append(f.build(f.SDO_BLOCK_SEGMENT, dict(header=dict(c=last, seqno=seqno),
-                                                            data=chunk.ljust(7, b"\x00"))))
+            frames.append(build_block_segment(seqno, chunk, last))
             if last:
                 break
-        s.kind = _Transfer.BLOCK_UPLOAD
+        s.kind = _KIND.BLOCK_UPLOAD
         s.block_start, s.block_sent, s.block_last = start, len(frames), last
         return frames
+
+    # the service of each client command specifier (ClientCommand), abort (4) served above
+    _SERVICES = (_download_segment, _initiate_download, _initiate_upload, _upload_segment, None,
+                 _block_upload, _block_download, _undefined)
 
 
 class SdoClient:
@@ -459,7 +579,9 @@ class SdoClient:
         self.retries = int(retries)
         self.rx_cobid = sdo_rx_cobid(node_id)  # we send here
         self.tx_cobid = sdo_tx_cobid(node_id)  # the server answers here
-        self._responses: queue.Queue[bytes] = queue.Queue()
+        # SimpleQueue: put and a get with timeout are single C calls, where queue.Queue runs
+        # a Condition in Python on both sides of every response
+        self._responses: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._lock = threading.Lock()  # one transfer at a time
         self.stale_frames = 0  # responses skipped because they named another object
         self._unsubscribe = port.subscribe(self.tx_cobid, self._on_frame)
@@ -472,11 +594,9 @@ class SdoClient:
 
     # --- plumbing --------------------------------------------------------------
     def _drain(self) -> None:
-        while True:
-            try:
-                self._responses.get_nowait()
-            except queue.Empty:
-                return
+        responses = self._responses
+        while not responses.empty():   # only this thread takes from the queue
+            responses.get_nowait()
 
     def _wait(self) -> bytes | None:
         try:
@@ -519,10 +639,10 @@ class SdoClient:
         if len(response) != 8:
             return False
         scs = response[0] >> 5
-        addressed = scs in (f.ServerCommand.ABORT, f.ServerCommand.INITIATE_UPLOAD,
-                            f.ServerCommand.INITIATE_DOWNLOAD) or (
-            scs == f.ServerCommand.BLOCK_UPLOAD and not response[0] & 0x01) or (
-            scs == f.ServerCommand.BLOCK_DOWNLOAD and not response[0] & 0x03)
+        addressed = scs in (_SCS.ABORT, _SCS.INITIATE_UPLOAD,
+                            _SCS.INITIATE_DOWNLOAD) or (
+            scs == _SCS.BLOCK_UPLOAD and not response[0] & 0x01) or (
+            scs == _SCS.BLOCK_DOWNLOAD and not response[0] & 0x03)
         if not addressed:
             return initiate
         return (int.from_bytes(response[1:3], "little"), response[3]) != (index, sub)
@@ -530,9 +650,9 @@ class SdoClient:
     def _check_abort(self, response: bytes, index: int, sub: int) -> bytes:
         if len(response) != 8:
             self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
-        if response[0] >> 5 == f.ServerCommand.ABORT:
-            msg = f.parse(f.SDO_ABORT, response)
-            raise SdoAbortError(msg.code, msg.index, msg.subindex)
+        if response[0] >> 5 == _SCS.ABORT:
+            index, sub, code = parse_abort(response)
+            raise SdoAbortError(code, index, sub)
         return response
 
     def _send_abort(self, index: int, sub: int, code: int) -> None:
@@ -573,24 +693,24 @@ class SdoClient:
             return self._upload_after_initiate(response, index, sub)
 
     def _upload_after_initiate(self, response: bytes, index: int, sub: int) -> bytes:
-        self._expect(response, f.ServerCommand.INITIATE_UPLOAD, index, sub, addressed=True)
-        init = f.parse(f.SDO_INITIATE, response)
-        if init.command.e:
-            return init.data[: 4 - init.command.n] if init.command.s else init.data
-        size = int.from_bytes(init.data, "little") if init.command.s else None
+        self._expect(response, _SCS.INITIATE_UPLOAD, index, sub, addressed=True)
+        _cs, n, e, s, _index, _sub, data = parse_initiate(response)
+        if e:
+            return data[: 4 - n] if s else data
+        size = int.from_bytes(data, "little") if s else None
         out = bytearray()
         toggle = 0
         while True:
-            seg = self._request(build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle), index, sub,
+            seg = self._request(build_toggle(_CCS.UPLOAD_SEGMENT, toggle), index, sub,
                                 retry=False)
-            self._expect(seg, f.ServerCommand.UPLOAD_SEGMENT, index, sub, addressed=False)
-            msg = f.parse(f.SDO_SEGMENT, seg)
-            if msg.command.t != toggle:
+            self._expect(seg, _SCS.UPLOAD_SEGMENT, index, sub, addressed=False)
+            _cs, t, n, last, chunk = parse_segment(seg)
+            if t != toggle:
                 self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
-            out += msg.data[: 7 - msg.command.n]
+            out += chunk[: 7 - n]
             if size is not None and len(out) > size:
                 self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
-            if msg.command.c:
+            if last:
                 break
             toggle ^= 1
         if size is not None and len(out) != size:
@@ -609,9 +729,9 @@ class SdoClient:
         with self._transfer(index, sub):
             request = build_block_upload_initiate(index, sub, blksize, crc=crc)
             response = self._request(request, index, sub, retry=True)
-            if response[0] >> 5 == f.ServerCommand.INITIATE_UPLOAD:
+            if response[0] >> 5 == _SCS.INITIATE_UPLOAD:
                 return self._upload_after_initiate(response, index, sub)
-            if response[0] >> 5 != f.ServerCommand.BLOCK_UPLOAD or response[0] & 0x01:
+            if response[0] >> 5 != _SCS.BLOCK_UPLOAD or response[0] & 0x01:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
             init = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, response)
             if (init.index, init.subindex) != (index, sub):
@@ -626,17 +746,17 @@ class SdoClient:
                 ackseq = 0
                 while True:
                     frame = self._next_block_frame(index, sub)
-                    seg = f.parse(f.SDO_BLOCK_SEGMENT, frame)
-                    if seg.header.seqno == ackseq + 1:
+                    last, seqno, chunk = parse_block_segment(frame)
+                    if seqno == ackseq + 1:
                         ackseq += 1
-                        out += seg.data
-                        finished = seg.header.c
-                    if seg.header.c or seg.header.seqno >= blksize:
+                        out += chunk
+                        finished = last
+                    if last or seqno >= blksize:
                         break
                 self.port.send(self.rx_cobid, build_block_upload_command(
                     f.BlockUploadCommand.ACKNOWLEDGE, ackseq, blksize))
             end = self._next_block_frame(index, sub)
-            if end[0] >> 5 != f.ServerCommand.BLOCK_UPLOAD or not end[0] & 0x01:
+            if end[0] >> 5 != _SCS.BLOCK_UPLOAD or not end[0] & 0x01:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
             msg = f.parse(f.SDO_BLOCK_UPLOAD_END, end)
             del out[len(out) - msg.command.n:]
@@ -657,7 +777,7 @@ class SdoClient:
             request = f.build(f.SDO_BLOCK_DOWNLOAD_INITIATE, dict(
                 command=dict(cc=crc, s=True), index=index, subindex=sub, size=len(data)))
             response = self._request(request, index, sub, retry=True)
-            if response[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or response[0] & 0x03 != 0:
+            if response[0] >> 5 != _SCS.BLOCK_DOWNLOAD or response[0] & 0x03 != 0:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
             init = f.parse(f.SDO_BLOCK_DOWNLOAD_RESPONSE, response)
             if (init.index, init.subindex) != (index, sub):
@@ -672,10 +792,9 @@ class SdoClient:
                 block = segments[pos : pos + blksize]
                 for seqno, chunk in enumerate(block, start=1):
                     last = pos + seqno == len(segments)
-                    self.port.send(self.rx_cobid, f.build(f.SDO_BLOCK_SEGMENT, dict(
-                        header=dict(c=last, seqno=seqno), data=chunk.ljust(7, b"\x00"))))
+                    self.port.send(self.rx_cobid, build_block_segment(seqno, chunk, last))
                 ack = self._next_block_frame(index, sub)
-                if ack[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or ack[0] & 0x03 != 2:
+                if ack[0] >> 5 != _SCS.BLOCK_DOWNLOAD or ack[0] & 0x03 != 2:
                     self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
                 msg = f.parse(f.SDO_BLOCK_DOWNLOAD_ACK, ack)
                 if msg.ackseq > len(block):
@@ -686,7 +805,7 @@ class SdoClient:
             end = f.build(f.SDO_BLOCK_DOWNLOAD_END, dict(
                 command=dict(n=n), crc=crc16_ccitt(data) if use_crc else 0))
             response = self._request(end, index, sub, retry=False)
-            if response[0] >> 5 != f.ServerCommand.BLOCK_DOWNLOAD or response[0] & 0x03 != 1:
+            if response[0] >> 5 != _SCS.BLOCK_DOWNLOAD or response[0] & 0x03 != 1:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
 
     def _next_block_frame(self, index: int, sub: int) -> bytes:
@@ -698,8 +817,8 @@ class SdoClient:
         if len(frame) != 8:
             self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
         if frame[0] == 0x80:   # an abort (a segment never has sequence number 0)
-            msg = f.parse(f.SDO_ABORT, frame)
-            raise SdoAbortError(msg.code, msg.index, msg.subindex)
+            index, sub, code = parse_abort(frame)
+            raise SdoAbortError(code, index, sub)
         return frame
 
     def download(self, index: int, sub: int, data: bytes) -> None:
@@ -707,22 +826,22 @@ class SdoClient:
         data = bytes(data)
         with self._transfer(index, sub):
             if 1 <= len(data) <= 4:
-                frame = build_initiate(f.ClientCommand.INITIATE_DOWNLOAD, index, sub, data, None)
+                frame = build_initiate(_CCS.INITIATE_DOWNLOAD, index, sub, data, None)
                 response = self._request(frame, index, sub, retry=True)
-                self._expect(response, f.ServerCommand.INITIATE_DOWNLOAD, index, sub, addressed=True)
+                self._expect(response, _SCS.INITIATE_DOWNLOAD, index, sub, addressed=True)
                 return
-            frame = build_initiate(f.ClientCommand.INITIATE_DOWNLOAD, index, sub, None, len(data))
+            frame = build_initiate(_CCS.INITIATE_DOWNLOAD, index, sub, None, len(data))
             response = self._request(frame, index, sub, retry=True)
-            self._expect(response, f.ServerCommand.INITIATE_DOWNLOAD, index, sub, addressed=True)
+            self._expect(response, _SCS.INITIATE_DOWNLOAD, index, sub, addressed=True)
             toggle = 0
             offset = 0
             while True:
                 chunk = data[offset : offset + 7]
                 offset += len(chunk)
                 last = offset >= len(data)
-                seg = build_segment(f.ClientCommand.DOWNLOAD_SEGMENT, toggle, chunk, last)
+                seg = build_segment(_CCS.DOWNLOAD_SEGMENT, toggle, chunk, last)
                 response = self._request(seg, index, sub, retry=False)
-                self._expect(response, f.ServerCommand.DOWNLOAD_SEGMENT, index, sub, addressed=False)
+                self._expect(response, _SCS.DOWNLOAD_SEGMENT, index, sub, addressed=False)
                 if (response[0] >> 4) & 1 != toggle:
                     self._fail(index, sub, SdoAbortCode.TOGGLE_NOT_ALTERNATED)
                 if last:
