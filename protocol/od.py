@@ -16,9 +16,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import struct
 import threading
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from types import SimpleNamespace
 from typing import Callable, Iterator
 
 import construct as cs
@@ -68,6 +70,16 @@ _FIXED_FORMATS: dict[DataType, cs.Construct] = {
     DataType.REAL32: cs.Float32l,
 }
 
+# the same codecs without construct's per-call overhead (microseconds on every SDO request):
+# a FormatField packs and unpacks with exactly its format string
+_FIXED_STRUCTS: dict[DataType, struct.Struct] = {
+    dt: struct.Struct(fmt.fmtstr) for dt, fmt in _FIXED_FORMATS.items()}
+
+# the members as namespace attributes for the per-request code: in CPython 3.11 reading an Enum
+# member through its class (DataType.REAL32) costs about 0.15 us
+_DT = SimpleNamespace(**DataType.__members__)
+_ACCESS = SimpleNamespace(**Access.__members__)
+
 _INTEGER_LIMITS: dict[DataType, tuple[int, int]] = {
     DataType.INTEGER8: (-(2**7), 2**7 - 1),
     DataType.INTEGER16: (-(2**15), 2**15 - 1),
@@ -80,10 +92,16 @@ _INTEGER_LIMITS: dict[DataType, tuple[int, int]] = {
 _REAL32_MAX = 3.4028234663852886e38
 
 
+def _data_type(code: int) -> DataType:
+    """``code`` as a DataType (ValueError when unknown); a DataType is returned as it is,
+    without an Enum call (a microsecond on every SDO request)."""
+    return code if type(code) is DataType else DataType(code)
+
+
 def type_size(data_type: DataType) -> int | None:
     """Encoded size in bytes, or None for the variable-length types."""
-    fmt = _FIXED_FORMATS.get(DataType(data_type))
-    return None if fmt is None else fmt.sizeof()
+    fmt = _FIXED_STRUCTS.get(_data_type(data_type))
+    return None if fmt is None else fmt.size
 
 
 def is_integer_type(data_type: DataType) -> bool:
@@ -93,22 +111,25 @@ def is_integer_type(data_type: DataType) -> bool:
 def normalise(data_type: DataType, value: object) -> object:
     """Plain Python numbers from numpy (or other ``numbers``) scalars: int for the integer
     types, float for REAL32, bool for BOOLEAN; other values are returned unchanged."""
+    kind = type(value)
+    if kind is bool or kind is int and data_type in _INTEGER_LIMITS:   # the common case, no ABC
+        return value
     if isinstance(value, bool):
         return value
-    if data_type is DataType.REAL32 and isinstance(value, numbers.Real):
+    if data_type is _DT.REAL32 and isinstance(value, numbers.Real):
         return float(value)
     if data_type in _INTEGER_LIMITS and isinstance(value, numbers.Integral):
         return int(value)
-    if data_type is DataType.BOOLEAN and type(value).__name__ == "bool_":   # numpy.bool_
+    if data_type is _DT.BOOLEAN and type(value).__name__ == "bool_":   # numpy.bool_
         return bool(value)
     return value
 
 
 def encode_value(data_type: DataType, value: object) -> bytes:
     """Encode a Python value as CANopen bytes. A value the type cannot hold -> FrameError."""
-    data_type = DataType(data_type)
+    data_type = _data_type(data_type)
     value = normalise(data_type, value)
-    if data_type is DataType.VISIBLE_STRING:
+    if data_type is _DT.VISIBLE_STRING:
         if isinstance(value, (bytes, bytearray)):
             return bytes(value)
         if not isinstance(value, str):
@@ -117,41 +138,41 @@ def encode_value(data_type: DataType, value: object) -> bytes:
             return value.encode("latin-1")
         except UnicodeEncodeError:
             raise FrameError(f"VISIBLE_STRING cannot hold {value!r}") from None
-    if data_type is DataType.DOMAIN:
+    if data_type is _DT.DOMAIN:
         if not isinstance(value, (bytes, bytearray, memoryview)):
             raise FrameError(f"DOMAIN needs bytes, got {type(value).__name__}")
         return bytes(value)
-    if data_type is DataType.BOOLEAN:
+    if data_type is _DT.BOOLEAN:
         if value not in (0, 1, True, False):
             raise FrameError(f"BOOLEAN needs 0/1/True/False, got {value!r}")
         return bytes([1 if value else 0])
-    if data_type is DataType.REAL32:
+    if data_type is _DT.REAL32:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise FrameError(f"REAL32 needs a number, got {type(value).__name__}")
         if math.isfinite(value) and abs(value) > _REAL32_MAX:
             raise FrameError(f"REAL32 cannot hold {value!r}")
-        return _FIXED_FORMATS[data_type].build(float(value))
+        return _FIXED_STRUCTS[data_type].pack(float(value))
     if isinstance(value, bool) or not isinstance(value, int):
         raise FrameError(f"{data_type.name} needs an int, got {value!r}")
     lo, hi = _INTEGER_LIMITS[data_type]
     if not lo <= value <= hi:
         raise FrameError(f"{data_type.name} cannot hold {value}")
-    return _FIXED_FORMATS[data_type].build(value)
+    return _FIXED_STRUCTS[data_type].pack(value)
 
 
 def decode_value(data_type: DataType, data: bytes) -> object:
     """Decode CANopen bytes; a length that does not match a fixed type -> FrameError."""
-    data_type = DataType(data_type)
+    data_type = _data_type(data_type)
     raw = bytes(data)
-    if data_type is DataType.VISIBLE_STRING:
+    if data_type is _DT.VISIBLE_STRING:
         return raw.decode("latin-1")
-    if data_type is DataType.DOMAIN:
+    if data_type is _DT.DOMAIN:
         return raw
-    fmt = _FIXED_FORMATS[data_type]
-    if len(raw) != fmt.sizeof():
-        raise FrameError(f"{data_type.name} needs {fmt.sizeof()} bytes, got {len(raw)}")
-    value = fmt.parse(raw)
-    if data_type is DataType.BOOLEAN:
+    fmt = _FIXED_STRUCTS[data_type]
+    if len(raw) != fmt.size:
+        raise FrameError(f"{data_type.name} needs {fmt.size} bytes, got {len(raw)}")
+    value = fmt.unpack(raw)[0]
+    if data_type is _DT.BOOLEAN:
         if value > 1:
             raise FrameError(f"BOOLEAN byte must be 0 or 1, got {value}")
         return bool(value)
@@ -182,11 +203,11 @@ class OdEntry:
 
     @property
     def readable(self) -> bool:
-        return self.access is not Access.WO
+        return self.access is not _ACCESS.WO
 
     @property
     def writable(self) -> bool:
-        return self.access in (Access.RW, Access.WO)
+        return self.access in (_ACCESS.RW, _ACCESS.WO)
 
     @property
     def size_bits(self) -> int | None:
@@ -363,13 +384,13 @@ class ObjectDictionary:
     def _check_value(self, entry: OdEntry, value: object, *, for_default: bool = False) -> None:
         dt = entry.data_type
         where = (entry.index, entry.subindex)
-        if dt is DataType.VISIBLE_STRING:
+        if dt is _DT.VISIBLE_STRING:
             ok = isinstance(value, str)
-        elif dt is DataType.DOMAIN:
+        elif dt is _DT.DOMAIN:
             ok = isinstance(value, (bytes, bytearray))
-        elif dt is DataType.BOOLEAN:
+        elif dt is _DT.BOOLEAN:
             ok = isinstance(value, bool) or value in (0, 1)
-        elif dt is DataType.REAL32:
+        elif dt is _DT.REAL32:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         else:
             ok = isinstance(value, int) and not isinstance(value, bool)
@@ -383,7 +404,7 @@ class ObjectDictionary:
             if for_default:
                 raise ValueError(f"default {value!r} does not fit {dt.name} at 0x{where[0]:04X}:{where[1]:02X}")
             raise SdoAbortError(SdoAbortCode.VALUE_RANGE, *where, f"{value!r} is not a {dt.name}")
-        if dt is DataType.REAL32 and isinstance(value, float) and math.isnan(value) and (
+        if dt is _DT.REAL32 and isinstance(value, float) and math.isnan(value) and (
                 entry.min is not None or entry.max is not None):
             raise SdoAbortError(SdoAbortCode.VALUE_RANGE, *where, "NaN outside every range")
         if entry.max is not None and value > entry.max:
@@ -422,15 +443,19 @@ class ObjectDictionary:
     # --- raw access (SDO / PDO) ------------------------------------------------
     def read_raw(self, index: int, sub: int) -> bytes:
         """Encoded value for an SDO upload or a TPDO; write-only -> 0x06010001."""
-        k = self._key((index, sub))
-        entry = self._entries[k]
+        k = (index, sub)
+        entry = self._entries.get(k)
+        if entry is None:
+            k = self._key(k)   # raises the abort for the missing object or sub-index
+            entry = self._entries[k]
         if not entry.readable:
             raise SdoAbortError(SdoAbortCode.READ_WRITE_ONLY, index, sub)
         reader = self._readers.get(k)
         if reader is not None:
             return self.encode(entry, reader())
         with self._lock:
-            return self.encode(entry, self._values[k])
+            value = self._values[k]
+        return self.encode(entry, value)   # stored values are immutable: encode unlocked
 
     def check_writable(self, index: int, sub: int) -> OdEntry:
         """The entry when a remote write is allowed; RO/CONST -> 0x06010002."""
