@@ -29,6 +29,10 @@ class CanPort:
         self.bus = bus
         self.owns_bus = owns_bus
         self._subs: dict[int | None, list[Callback]] = {}
+        # what the reader calls per COB-ID (the id's subscribers, then those of None), rebuilt
+        # on every (un)subscribe: the reader looks a frame's callbacks up without a lock or a copy
+        self._route: dict[int, tuple[Callback, ...]] = {}
+        self._route_all: tuple[Callback, ...] = ()
         self._lock = threading.Lock()
         self.errors: list[BaseException] = []
         self._closed = False
@@ -55,20 +59,27 @@ class CanPort:
         """
         with self._lock:
             self._subs.setdefault(can_id, []).append(fn)
+            self._reroute()
 
         def unsubscribe() -> None:
             with self._lock:
                 fns = self._subs.get(can_id, [])
                 if fn in fns:
                     fns.remove(fn)
+                    self._reroute()
 
         return unsubscribe
+
+    def _reroute(self) -> None:
+        everyone = tuple(self._subs.get(None, ()))
+        self._route = {cid: tuple(fns) + everyone for cid, fns in self._subs.items()
+                       if cid is not None}
+        self._route_all = everyone
 
     def _on_message(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
-        with self._lock:
-            fns = list(self._subs.get(msg.arbitration_id, ())) + list(self._subs.get(None, ()))
+        fns = self._route.get(msg.arbitration_id, self._route_all)
         data = bytes(msg.data)
         for fn in fns:
             try:
