@@ -56,6 +56,9 @@ _MUX = struct.Struct("<BHB")          # command byte, index, sub-index (SDO_ADDR
 _MUX_DATA = struct.Struct("<BHB4s")   # SDO_INITIATE
 _MUX_CODE = struct.Struct("<BHBL")    # SDO_ABORT
 _CMD_DATA = struct.Struct("<B7s")     # SDO_SEGMENT, SDO_BLOCK_SEGMENT
+_BLOCK_UPLOAD_INITIATE = struct.Struct("<BHBBB2x")   # SDO_BLOCK_UPLOAD_INITIATE
+_BLOCK_UPLOAD_COMMAND = struct.Struct("<BBB5x")      # SDO_BLOCK_UPLOAD_COMMAND
+_BLOCK_END = struct.Struct("<BH5x")                  # SDO_BLOCK_UPLOAD_END
 _ZEROS = bytes(7)
 # command byte of an expedited initiate upload response by data length: scs 2, n, e=1, s=1
 _EXPEDITED_UPLOAD = {k: 2 << 5 | (4 - k) << 2 | 0b11 for k in range(1, 5)}
@@ -209,13 +212,43 @@ def crc16_ccitt(data: bytes, crc: int = 0) -> int:
 
 def build_block_upload_initiate(index: int, sub: int, blksize: int = 127, *, crc: bool = True,
                                 pst: int = 0) -> bytes:
-    return f.build(f.SDO_BLOCK_UPLOAD_INITIATE, dict(command=dict(cc=crc), index=index,
-                                                     subindex=sub, blksize=blksize, pst=pst))
+    try:
+        return _BLOCK_UPLOAD_INITIATE.pack(0xA0 | bool(crc) << 2, index, sub, blksize, pst)
+    except struct.error:
+        return f.build(f.SDO_BLOCK_UPLOAD_INITIATE, dict(command=dict(cc=crc), index=index,
+                                                         subindex=sub, blksize=blksize, pst=pst))
 
 
 def build_block_upload_command(subcommand: int, ackseq: int = 0, blksize: int = 0) -> bytes:
+    if 0 <= subcommand <= 3:
+        try:
+            return _BLOCK_UPLOAD_COMMAND.pack(0xA0 | subcommand, ackseq, blksize)
+        except struct.error:
+            pass
     return f.build(f.SDO_BLOCK_UPLOAD_COMMAND, dict(command=dict(subcommand=subcommand),
                                                     ackseq=ackseq, blksize=blksize))
+
+
+def parse_block_upload_initiate_response(frame: bytes) -> tuple[bool, bool, int, int, int]:
+    """SDO_BLOCK_UPLOAD_INITIATE_RESPONSE as (sc, s, index, subindex, size)."""
+    try:
+        cmd, index, sub, size = _MUX_CODE.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, frame) from None
+    if cmd >> 5 != _SCS.BLOCK_UPLOAD or cmd & 0x01:
+        raise _frame_error(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, frame)
+    return bool(cmd & 0x04), bool(cmd & 0x02), index, sub, size
+
+
+def parse_block_upload_end(frame: bytes) -> tuple[int, int]:
+    """SDO_BLOCK_UPLOAD_END as (n, crc)."""
+    try:
+        cmd, crc = _BLOCK_END.unpack(frame)
+    except struct.error:
+        raise _frame_error(f.SDO_BLOCK_UPLOAD_END, frame) from None
+    if cmd >> 5 != _SCS.BLOCK_UPLOAD or not cmd & 0x01:
+        raise _frame_error(f.SDO_BLOCK_UPLOAD_END, frame)
+    return (cmd >> 2) & 7, crc
 
 
 class _Transfer(IntEnum):
@@ -733,11 +766,11 @@ class SdoClient:
                 return self._upload_after_initiate(response, index, sub)
             if response[0] >> 5 != _SCS.BLOCK_UPLOAD or response[0] & 0x01:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
-            init = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, response)
-            if (init.index, init.subindex) != (index, sub):
+            sc, s, init_index, init_sub, init_size = parse_block_upload_initiate_response(response)
+            if (init_index, init_sub) != (index, sub):
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
-            size = init.size if init.command.s else None
-            use_crc = crc and init.command.sc
+            size = init_size if s else None
+            use_crc = crc and sc
             self._drain()
             self.port.send(self.rx_cobid, build_block_upload_command(f.BlockUploadCommand.START))
             out = bytearray()
@@ -758,11 +791,11 @@ class SdoClient:
             end = self._next_block_frame(index, sub)
             if end[0] >> 5 != _SCS.BLOCK_UPLOAD or not end[0] & 0x01:
                 self._fail(index, sub, SdoAbortCode.INVALID_COMMAND)
-            msg = f.parse(f.SDO_BLOCK_UPLOAD_END, end)
-            del out[len(out) - msg.command.n:]
+            n, end_crc = parse_block_upload_end(end)
+            del out[len(out) - n:]
             if size is not None and len(out) != size:
                 self._fail(index, sub, SdoAbortCode.LENGTH_MISMATCH)
-            if use_crc and crc16_ccitt(bytes(out)) != msg.crc:
+            if use_crc and crc16_ccitt(bytes(out)) != end_crc:
                 self._fail(index, sub, SdoAbortCode.CRC_ERROR)
             self.port.send(self.rx_cobid, build_block_upload_command(f.BlockUploadCommand.END))
             return bytes(out)

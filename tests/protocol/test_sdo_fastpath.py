@@ -197,3 +197,40 @@ def test_server_expedited_upload_response_matches_sdo_initiate(index, sub, data)
     assert response == f.build(f.SDO_INITIATE, dict(
         command=dict(cs=f.ServerCommand.INITIATE_UPLOAD, n=4 - len(data), e=True, s=True),
         index=index, subindex=sub, data=data.ljust(4, b"\x00")))
+
+
+# --- block upload, the client's frames ---------------------------------------------------
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(index=u16, sub=u8, blksize=u8, crc=st.booleans(), pst=u8)
+def test_build_block_upload_initiate_matches_its_format(index, sub, blksize, crc, pst):
+    same(lambda: sdo.build_block_upload_initiate(index, sub, blksize, crc=crc, pst=pst),
+         lambda: f.build(f.SDO_BLOCK_UPLOAD_INITIATE, dict(
+             command=dict(cc=crc), index=index, subindex=sub, blksize=blksize, pst=pst)))
+
+
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(subcommand=st.integers(-1, 4), ackseq=u8, blksize=u8)
+def test_build_block_upload_command_matches_its_format(subcommand, ackseq, blksize):
+    same(lambda: sdo.build_block_upload_command(subcommand, ackseq, blksize),
+         lambda: f.build(f.SDO_BLOCK_UPLOAD_COMMAND, dict(
+             command=dict(subcommand=subcommand), ackseq=ackseq, blksize=blksize)))
+
+
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(frame=st.one_of(frames, st.binary(min_size=7, max_size=7).flatmap(
+    lambda b: st.integers(0xC0, 0xDF).map(lambda c: bytes([c]) + b))))
+def test_parse_block_upload_initiate_response_matches_its_format(frame):
+    def spec():
+        p = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE_RESPONSE, frame)
+        return p.command.sc, p.command.s, p.index, p.subindex, p.size
+    same(lambda: sdo.parse_block_upload_initiate_response(frame), spec)
+
+
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(frame=st.one_of(frames, st.binary(min_size=7, max_size=7).flatmap(
+    lambda b: st.integers(0xC0, 0xDF).map(lambda c: bytes([c]) + b))))
+def test_parse_block_upload_end_matches_its_format(frame):
+    def spec():
+        p = f.parse(f.SDO_BLOCK_UPLOAD_END, frame)
+        return p.command.n, p.crc
+    same(lambda: sdo.parse_block_upload_end(frame), spec)
