@@ -28,7 +28,14 @@ free      as fast as possible (benchmarks, long simulated runs).
 ========  ===================================================================================
 
 The heartbeat producer, the heartbeat consumer and the TPDO event timers always run on the
-wall clock (``time.monotonic``), because the master's heartbeat is wall-clock.
+wall clock (``time.monotonic``), because the master's heartbeat is wall-clock. The consumer
+judges the master by when its frames *arrived* (the bus's receive time stamp), not by when this
+loop got round to them: a real drive handles each frame as it comes, while the emulator may fall
+behind its receive queue (a burst of SYNCs in sync timing takes the emulator wall time to
+simulate, more on a busy machine) and would otherwise take a master's heartbeats queued behind
+the burst for a lost master. While frames wait in the queue the consumer's clock is the arrival
+time of the frame in hand; when the queue is empty it is the wall clock, so a master that
+really stopped is still found after the consumer time.
 
 Decisions where the standards leave room (also in docs/emulator_device.md; those of the
 CiA 402 application are in ``cia402_drive``, of the parameters in ``param_store``, of the log
@@ -157,6 +164,8 @@ class DriveEmulator:
         self._pdo = PdoScheduler(od)
         self._hb = HeartbeatProducer(od.get(0x1017))
         self._hb_consumer = HeartbeatConsumer()
+        self._frame_time: float | None = None       # arrival of the frame in hand (monotonic)
+        self._epoch_minus_mono = time.time() - time.monotonic()   # python-can stamps: epoch
         self._emcy_id = emcy_cobid(self.node_id)
         self._sdo_rx = sdo_rx_cobid(self.node_id)
         self._sdo_tx = sdo_tx_cobid(self.node_id)
@@ -292,11 +301,26 @@ class DriveEmulator:
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
-            return self.bus.recv(timeout)
+            msg = self.bus.recv(timeout)
         except Exception as exc:          # a bus error must not end the loop
             self._caught(exc)
             time.sleep(min(timeout, 0.01) if timeout else 0.001)
-            return None
+            msg = None
+        self._frame_time = None if msg is None else self._arrival_time(msg)
+        return msg
+
+    def _arrival_time(self, msg: can.Message) -> float:
+        """When ``msg`` reached the bus, on the monotonic clock. python-can stamps received
+        frames with the epoch clock (``time.time()``; SocketCAN: the kernel's receive time); a
+        stamp that is missing or not plausible (0, in the future) counts as now."""
+        now = time.monotonic()
+        stamp = msg.timestamp - self._epoch_minus_mono if msg.timestamp else now
+        return stamp if now - 60.0 < stamp <= now else now
+
+    def _bus_now(self) -> float:
+        """The consumer's clock: the arrival time of the frame in hand while the loop works
+        through its receive queue, the wall clock when the queue is empty (see module text)."""
+        return self._frame_time if self._frame_time is not None else time.monotonic()
 
     def _guarded(self, fn, *args) -> None:
         try:
@@ -364,7 +388,7 @@ class DriveEmulator:
         if node == self.node_id:
             return
         state = parse_heartbeat(data)
-        self._hb_consumer.on_heartbeat(node, time.monotonic(), state)
+        self._hb_consumer.on_heartbeat(node, self._bus_now(), state)
 
     def _on_sync(self, data: bytes) -> None:
         counter = parse_sync(data)
@@ -414,7 +438,7 @@ class DriveEmulator:
                 now = time.monotonic()
                 if self._hb.tick(now) and self._nmt.state is not NmtState.BOOTUP:
                     self._send(self._hb_id, build_heartbeat(self._nmt.state))
-                for node in self._hb_consumer.check(now):
+                for node in self._hb_consumer.check(self._bus_now()):
                     self._drive.fault(EmcyCode.HEARTBEAT_ERROR,
                                       ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
                                       manufacturer=bytes([node]),

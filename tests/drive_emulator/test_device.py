@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -194,6 +195,41 @@ def test_master_heartbeat_loss_sends_emcy_0x8130_and_faults(rig):
     assert wait_for(lambda: r.emulator.state is State.FAULT, timeout=3.0)
     assert not r.emulator.axis.enabled
     assert r.sdo.read(0x603F, 0, U16) == 0x8130
+
+
+def test_heartbeats_queued_behind_a_sync_burst_are_no_heartbeat_loss(rig):
+    """The master beats every 50 ms while it sends a burst of SYNCs that takes the emulator
+    seconds of wall time to simulate (1,000 s of drive time): the beats wait in the receive
+    queue behind the SYNCs, but they arrived on time, so the 500 ms consumer must not fire.
+    (Judged by when the loop reached them, the gap behind the burst was seconds: a fault.)"""
+    r = rig()
+    master = 0x21
+    r.sdo.write(0x1006, 0, 50_000, U32)                  # 50 ms of drive time per SYNC
+    r.sdo.write(0x1016, 1, master << 16 | 500, U32)      # watch node 0x21, 500 ms
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.is_set():
+            r.port.send(0x700 + master, b"\x05")
+            stop.wait(0.05)
+
+    beater = threading.Thread(target=beat, daemon=True)
+    beater.start()
+    try:
+        time.sleep(0.2)
+        t0 = time.monotonic()
+        for _ in range(20_000):
+            r.port.send(0x080, b"")
+        while r.emulator.sim_time_s < 999.0 and time.monotonic() - t0 < 120.0:
+            time.sleep(0.05)
+        behind_s = time.monotonic() - t0
+    finally:
+        stop.set()
+        beater.join()
+    assert r.emulator.sim_time_s >= 999.0
+    assert behind_s > 1.0          # the loop was behind its queue for longer than the consumer time
+    assert not r.of(0x080 + NODE), "EMCY: heartbeats queued behind the burst were taken as lost"
+    assert r.emulator.state is not State.FAULT
 
 
 def test_two_drives_on_one_bus_answer_only_their_own_node_id():
