@@ -603,17 +603,30 @@ class SdoClient:
     raises SdoAbortError with that code. An initiate response or abort that names
     another object is a late answer to an earlier transfer: it is skipped (counted in
     ``stale_frames``) and the client keeps waiting within the same timeout.
+
+    ``busy`` (optional) says that the server is alive but behind: an emulated drive in lockstep
+    still simulating the SYNCs sent before the request, whose heartbeat keeps coming. While it
+    returns True a timeout is not a lost answer: the client waits on, without re-sending (a
+    second request would meet the first one still queued), for at most ``busy_limit_s`` per
+    response; each extension is counted in ``busy_waits``. Without ``busy`` (a real drive, whose
+    SDO server answers in milliseconds) the timeout is the timeout.
     """
 
-    def __init__(self, port: "CanPort", node_id: int, timeout: float = 0.5, retries: int = 2) -> None:
+    def __init__(self, port: "CanPort", node_id: int, timeout: float = 0.5, retries: int = 2,
+                 *, busy: Callable[[], bool] | None = None, busy_limit_s: float = 60.0) -> None:
         self.node_id = check_node_id(node_id)
         if timeout <= 0:
             raise ValueError(f"timeout must be > 0 s, got {timeout}")
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
+        if not busy_limit_s > 0:
+            raise ValueError(f"busy_limit_s must be > 0 s, got {busy_limit_s}")
         self.port = port
         self.timeout = float(timeout)
         self.retries = int(retries)
+        self.busy = busy
+        self.busy_limit_s = float(busy_limit_s)
+        self.busy_waits = 0
         self.rx_cobid = sdo_rx_cobid(node_id)  # we send here
         self.tx_cobid = sdo_tx_cobid(node_id)  # the server answers here
         # SimpleQueue: put and a get with timeout are single C calls, where queue.Queue runs
@@ -639,19 +652,40 @@ class SdoClient:
         try:
             return self._responses.get(timeout=self.timeout)
         except queue.Empty:
+            pass
+        return self._wait_while_busy(time.monotonic() - self.timeout)
+
+    def _wait_while_busy(self, since: float) -> bytes | None:
+        """After a timeout: wait on while ``busy()`` says the server is alive but behind, up
+        to ``busy_limit_s`` after ``since``; None when it is not (or no longer) busy."""
+        if self.busy is None:
             return None
+        while time.monotonic() - since < self.busy_limit_s and self.busy():
+            self.busy_waits += 1
+            try:
+                return self._responses.get(timeout=self.timeout)
+            except queue.Empty:
+                continue
+        return None
+
+    def _responses_until_timeout(self):
+        """The responses that come within the timeout (extended while the server is busy)."""
+        start = time.monotonic()
+        deadline = start + self.timeout
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                yield self._responses.get(timeout=remaining)
+            except queue.Empty:
+                break
+        while (late := self._wait_while_busy(start)) is not None:
+            yield late
 
     def _request(self, frame: bytes, index: int, sub: int, *, retry: bool) -> bytes:
         attempts = 1 + (self.retries if retry else 0)
         for _ in range(attempts):
             self._drain()
             self.port.send(self.rx_cobid, frame)
-            deadline = time.monotonic() + self.timeout
-            while (remaining := deadline - time.monotonic()) > 0:
-                try:
-                    response = self._responses.get(timeout=remaining)
-                except queue.Empty:
-                    break
+            for response in self._responses_until_timeout():
                 if self._stale(response, index, sub, initiate=retry):
                     self.stale_frames += 1
                     continue

@@ -63,7 +63,12 @@ class CanopenLink(DriveLink):
         self._trace = trace
         if trace is not None:
             self._unsub_trace = self._port.subscribe(None, self._record)
-        self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries)
+        # In lockstep the drive is an emulator that simulates each SYNC when it reaches it: a
+        # request sent after a burst of SYNCs waits behind them, for longer on a busy machine.
+        # While its heartbeat keeps coming it is alive and behind, not lost: the SDO client
+        # waits on (protocol.sdo.SdoClient ``busy``). A real drive's SDO timeout stays as set.
+        self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries,
+                              busy=self._drive_alive if lockstep else None)
         self._master_id = master_node_id
         self._hb_period = heartbeat_ms / 1000.0
         self._drive_hb_ms = drive_heartbeat_ms
@@ -178,6 +183,12 @@ class CanopenLink(DriveLink):
         except (SdoAbortError, SdoTimeoutError):
             name = ""
         return Identity(vendor, product, revision, serial, name)
+
+    def _drive_alive(self) -> bool:
+        """The drive's heartbeat came within the consumer timeout (it is alive, maybe busy)."""
+        with self._hb_lock:
+            last = self._last_drive_hb
+        return last is not None and time.monotonic() - last <= self._consumer_timeout_s
 
     def check_alive(self) -> None:
         with self._hb_lock:
