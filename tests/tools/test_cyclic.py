@@ -339,6 +339,27 @@ def quantisation_bound_rad(params: ZhaoParams, load_kgm2: float, gains: Gains,
     return (np.sum(np.abs(h_m)) + 1.0) * Q_RAD + np.sum(np.abs(h_r)) * DU_RADPS / 2.0
 
 
+def test_lockstep_waits_for_a_busy_drive_and_the_loop_still_equals_run_on_drive(new_channel):
+    """A TPDO timeout far shorter than the drive needs to answer a SYNC (what a busy machine does
+    to the default 0.25 s): in lockstep a drive whose heartbeat comes is waited for, so no TPDO
+    is missing and the run is the same run as on a quiet machine."""
+    params = ZhaoParams()
+    gains = Gains(310.3, 0.762, 0.0)
+    r = Rig(new_channel("cyclic"), plant=zhao_plant(params, 0.0, ZHAO_LOAD_KGM2))
+    try:
+        traj = move_345("m", 1.0, 0.15)
+        with r.runtime(tpdo_timeout_s=1e-5) as rt:
+            bus = rt.run(traj, gains)
+            stats = rt.stats
+    finally:
+        r.close()
+    assert stats.tpdo_missing == 0 and stats.busy_waits > 0
+    ref = run_on_drive(ZhaoDrive(params, rate_hz=1000.0, noise_radps=0.0,
+                                 load_inertia_kgm2=ZHAO_LOAD_KGM2), gains, traj)
+    bound = quantisation_bound_rad(params, ZHAO_LOAD_KGM2, gains)
+    assert np.max(np.abs(bus.act_pos_rad - ref.act_pos_rad)) <= bound
+
+
 @pytest.mark.parametrize("gains", [Gains(386.2, 2.046, 0.00278), Gains(310.3, 0.762, 0.0)])
 def test_zhao_loop_over_canopen_equals_run_on_drive_within_bus_quantisation(gains, new_channel):
     params = ZhaoParams()

@@ -80,6 +80,7 @@ _TPDO_MAP = mapping_value(0x6063, 0, 32)
 _RPDO_MAP = mapping_value(0x60FF, 0, 32)
 _ABORT_NO_OBJECT = 0x06020000
 _HB_LOOK_MS = 20                  # heartbeat period used for the look at the NMT state
+_BUSY_LIMIT_S = 30.0              # lockstep: longest wait for the TPDO of a busy, alive drive
 
 
 class CyclicError(ToolsError):
@@ -120,6 +121,7 @@ class CycleStats:
     cycles: int = 0
     tpdo_missing: int = 0
     late_cycles: int = 0
+    busy_waits: int = 0           # lockstep: extra waits for the TPDO of a busy, alive drive
     compute_max_s: float = 0.0
     compute_mean_s: float = 0.0
     wall_s: float = 0.0
@@ -173,8 +175,13 @@ class CyclicCsvRuntime:
         self._tpdo_timeout_s = float(tpdo_timeout_s)
         self._lost_after = int(lost_after_cycles)
         self._port = CanPort(bus)
-        self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries)
+        # lockstep: an emulated drive simulates each SYNC when it reaches it, later on a busy
+        # machine; while its heartbeat comes it is alive and behind, not lost (_drive_alive)
+        self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries,
+                              busy=self._drive_alive if lockstep else None)
         self._tpdo_q: queue.SimpleQueue = queue.SimpleQueue()
+        self._last_hb: float | None = None         # monotonic time of the drive's last heartbeat
+        self._hb_period_s = 1.0                    # its producer time (0x1017), read at setup
         self._hb_state: NmtState | None = None
         self._hb_event = threading.Event()
         self._emcy_code = 0
@@ -192,6 +199,7 @@ class CyclicCsvRuntime:
 
     # ------------------------------------------------------------------ frames
     def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self._last_hb = time.monotonic()
         if data:
             try:
                 self._hb_state = NmtState(data[0] & 0x7F)
@@ -272,6 +280,7 @@ class CyclicCsvRuntime:
     def _nmt_state(self) -> NmtState:
         """The drive's NMT state, from a heartbeat (producer briefly set to 20 ms)."""
         hb_ms = self._read(0x1017, 0, DataType.UNSIGNED16)
+        self._hb_period_s = hb_ms / 1000.0
         self._hb_event.clear()
         self._hb_state = None
         self._write(0x1017, 0, _HB_LOOK_MS, DataType.UNSIGNED16)
@@ -389,6 +398,25 @@ class CyclicCsvRuntime:
         except queue.Empty:
             return None
 
+    def _drive_alive(self) -> bool:
+        """The drive's heartbeat came within 2.5 producer periods (at least 1 s); False when
+        its producer is off (0x1017 = 0): then nothing tells a busy drive from a lost one."""
+        last = self._last_hb
+        if last is None or self._hb_period_s <= 0:
+            return False
+        return time.monotonic() - last <= max(1.0, 2.5 * self._hb_period_s)
+
+    def _await_lockstep_tpdo(self):
+        """The TPDO answering the SYNC just sent, in lockstep: a drive still simulating is
+        waited for while it is alive (see _drive_alive), for at most _BUSY_LIMIT_S; each
+        extension is counted in ``stats.busy_waits``."""
+        got = self._await_tpdo(self._tpdo_timeout_s)
+        start = time.monotonic()
+        while got is None and self._drive_alive() and time.monotonic() - start < _BUSY_LIMIT_S:
+            self.stats.busy_waits += 1
+            got = self._await_tpdo(self._tpdo_timeout_s)
+        return got
+
     def _command_zero(self) -> None:
         """0 by RPDO (replaces a buffered command) and, unless the drive is lost, by SDO."""
         try:
@@ -452,7 +480,7 @@ class CyclicCsvRuntime:
                 if self.lockstep:
                     self._drain()
                     self._send(sync_id, sync_data)
-                    got = self._await_tpdo(self._tpdo_timeout_s)
+                    got = self._await_lockstep_tpdo()
                 else:
                     now = time.perf_counter()
                     if t_next > now:
@@ -529,7 +557,7 @@ class CyclicCsvRuntime:
             if self.lockstep:
                 self._drain()
                 self._send(sync_cobid(), b"")
-                if self._await_tpdo(self._tpdo_timeout_s) is None:
+                if self._await_lockstep_tpdo() is None:
                     self._lost = True
                     raise DriveLost(f"lost {self.description}: no TPDO{_TPDO_N} while idling")
             else:
