@@ -5,7 +5,7 @@ the factory set, never measure a window worse than the factory set's, never faul
 the inertia ratio within 15 % (issue 5); and end as the grid of docs/tuner.md says: converged,
 or - on the 1000 % / 175 Hz plant - stopped by the guard on the best window's set (the tuner's
 last window, at R1 with the right inertia, measured 3.95 mm/s against 1.56 at R4 / 150 %).
-About 15 s on this machine."""
+About 20 s on this machine (the probe it replaced: 16 s)."""
 
 import pytest
 
