@@ -39,6 +39,10 @@ Errors (``CyclicError`` is the root; ``tools.links.base.DriveLost`` for a drive 
 - ``SetupError``: the drive refused the set-up (an SDO abort, a state it did not reach).
 - ``DriveLost``: no TPDO for ``lost_after_cycles`` cycles in a row (0 commanded first), or SDO
   timeouts during set-up or teardown; the message names node and interface.
+
+Why this file is a little over 600 lines: set-up (PDO mapping, SYNC period, NMT state), the
+cycle in its two timings and the teardown that restores what set-up changed are one job, the
+runtime's contract with the drive; split, each part would have to know the others' saved state.
 """
 
 from __future__ import annotations
