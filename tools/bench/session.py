@@ -62,9 +62,10 @@ def run(quick: bool) -> dict:
     figures["simlink_session_sim_s_per_wall_s"] = link.axis.t_s / wall
     # SDO round trips and log uploads against the emulated drive.
     channel, drive_bus, master_bus, emu = _rig()
-    # A long SDO timeout: the SYNCs of advance() are sent at once, and the drive answers the
-    # next request only after it has simulated them all (seconds for 200 s of drive time).
-    link = CanopenLink(master_bus, 1, DriveProfile.default(), lockstep=True, sdo_timeout_s=60.0)
+    # The SYNCs of advance() are sent at once, and the drive answers the next request only after
+    # it has simulated them all (seconds for 200 s of drive time): the link in lockstep waits for
+    # a drive whose heartbeat comes (SdoClient busy), with the default SDO timeout.
+    link = CanopenLink(master_bus, 1, DriveProfile.default(), lockstep=True)
     try:
         link.connect()
         link.start_program("constant")
