@@ -94,3 +94,78 @@ def test_busy_server_is_waited_for_only_while_busy_says_so():
         client.close()
         port.close()
         master.shutdown()
+
+
+class DroppingBus(can.BusABC):
+    """A virtual bus that loses the frames ``drop(msg)`` picks (a test shim for a lossy bus)."""
+
+    def __init__(self, channel: str, drop) -> None:
+        self._inner = can.Bus(interface="virtual", channel=channel)
+        self._drop = drop
+        self.dropped = 0
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None):
+        msg = self._inner.recv(timeout)
+        if msg is not None and self._drop(msg):
+            self.dropped += 1
+            return None, False
+        return msg, False
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+@pytest.mark.parametrize("block", [False, True])
+def test_a_log_read_broken_by_a_lost_frame_is_read_again_from_the_last_good_record(
+        emulated_drive, block):
+    """One SDO frame of a log upload is lost on the way: the link reads the same records again
+    from the same sequence number, and the session gets every record once."""
+    drive = emulated_drive("link-lossy", timing="sync")
+    armed = {"on": False}
+
+    def drop(msg: can.Message) -> bool:
+        # the first segment of the upload that follows the arming (segmented: scs 0; block: a
+        # data segment, whose first byte is its sequence number 1..127 with bit 7 = last)
+        if not armed["on"] or msg.arbitration_id != 0x581 or not msg.data:
+            return False
+        first = msg.data[0]
+        is_segment = (first >> 5 == 0) if not block else (0 < (first & 0x7F) and first >> 5 != 6
+                                                          and first >> 5 != 4)
+        if is_segment and len(msg.data) == 8:
+            armed["on"] = False
+            return True
+        return False
+
+    bus = DroppingBus(drive.channel, drop)
+    link = CanopenLink(bus, 1, DriveProfile.default(), lockstep=False, sdo_timeout_s=0.2,
+                       block_upload=block)
+    try:
+        link.connect()
+        link.start_program("constant")
+        link.enable()
+        for _ in range(3000):                   # 30 s of drive time: 300 records
+            bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+        deadline = time.monotonic() + 60.0
+        while drive.emulator.sim_time_s < 29.9 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        oldest, newest = link.log_bounds()
+        assert newest - oldest + 1 >= 250
+        armed["on"] = True
+        recs = link.read_log(oldest, newest - oldest + 1)
+        assert bus.dropped == 1
+        if not block:        # a lost segment breaks a segmented upload: read again
+            assert link.log_retries == 1
+        # (a block upload may also recover inside the transfer: its acknowledge names the last
+        # segment received and the server sends the rest again)
+        again = link.read_log(oldest, newest - oldest + 1)      # nothing lost this time
+        assert len(recs) >= 1 and recs.tobytes() == again.tobytes()
+        seq = recs["seq"].astype(int)
+        assert list(seq) == list(range(oldest, oldest + len(seq)))
+    finally:
+        link.close()
+        bus.shutdown()

@@ -34,6 +34,13 @@ _DT = {
 }
 
 
+LOG_READ_ATTEMPTS = 3
+# SDO aborts that say a transfer broke on the way, not that the drive refuses it (CiA 301): the
+# server saw a frame out of step (a retried request met it still inside a transfer, a lost
+# segment), a toggle or sequence error, a CRC error, or its own timeout.
+_TRANSFER_BROKEN = frozenset((0x05030000, 0x05040000, 0x05040001, 0x05040003, 0x05040004))
+
+
 class CanopenLink(DriveLink):
     """A CiA 402 drive reached over CANopen through one python-can bus."""
 
@@ -68,7 +75,7 @@ class CanopenLink(DriveLink):
         # While its heartbeat keeps coming it is alive and behind, not lost: the SDO client
         # waits on (protocol.sdo.SdoClient ``busy``). A real drive's SDO timeout stays as set.
         self._sdo = SdoClient(self._port, node_id, timeout=sdo_timeout_s, retries=sdo_retries,
-                              busy=self._drive_alive if lockstep else None)
+                              busy=self._drive_alive if lockstep else None, busy_limit_s=30.0)
         self._master_id = master_node_id
         self._hb_period = heartbeat_ms / 1000.0
         self._drive_hb_ms = drive_heartbeat_ms
@@ -84,6 +91,7 @@ class CanopenLink(DriveLink):
         self._hb_thread: threading.Thread | None = None
         self._unsub_hb = self._port.subscribe(heartbeat_cobid(node_id), self._on_heartbeat)
         self._closed = False
+        self.log_retries = 0              # log reads repeated after a broken transfer
 
     # -- frames -----------------------------------------------------------------------------
     def _record(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -259,19 +267,29 @@ class CanopenLink(DriveLink):
         return _seq(oldest), _seq(newest)
 
     def read_log(self, from_seq: int, max_count: int) -> np.ndarray:
+        """The records from ``from_seq`` on. A transfer broken on the way (a lost frame, a
+        timeout, a server still inside the previous transfer) is read again from ``from_seq``,
+        the last good sequence number, up to LOG_READ_ATTEMPTS times before DriveLost or
+        LinkError; each repeat is counted in ``log_retries``."""
         lg = self.profile.log
-        try:
-            self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
-            data = (self._sdo.upload_block(lg["index"], lg["records_subindex"]) if self._block
-                    else self._sdo.upload(lg["index"], lg["records_subindex"]))
-        except SdoTimeoutError:
-            raise DriveLost(f"no answer from {self.description} (log upload timed out)") from None
-        except SdoAbortError as exc:
-            if exc.code in (0x08000020, 0x06090032):  # overwritten before it was read
-                raise LogOverrun(f"{self.description}: log record {from_seq} was overwritten "
-                                 f"before it was read ({exc.meaning})") from None
-            raise LinkError(f"{self.description} refused the log read: abort "
-                            f"0x{exc.code:08X} ({exc.meaning})") from None
+        for attempt in range(1, LOG_READ_ATTEMPTS + 1):
+            try:
+                self._write(lg["index"], lg["read_seq_subindex"], from_seq, DataType.UNSIGNED32)
+                data = (self._sdo.upload_block(lg["index"], lg["records_subindex"])
+                        if self._block else self._sdo.upload(lg["index"], lg["records_subindex"]))
+                break
+            except (SdoTimeoutError, DriveLost):
+                if attempt == LOG_READ_ATTEMPTS:
+                    raise DriveLost(f"no answer from {self.description} (log upload timed out "
+                                    f"{LOG_READ_ATTEMPTS} times from record {from_seq})") from None
+            except SdoAbortError as exc:
+                if exc.code in (0x08000020, 0x06090032):  # overwritten before it was read
+                    raise LogOverrun(f"{self.description}: log record {from_seq} was overwritten "
+                                     f"before it was read ({exc.meaning})") from None
+                if exc.code not in _TRANSFER_BROKEN or attempt == LOG_READ_ATTEMPTS:
+                    raise LinkError(f"{self.description} refused the log read: abort "
+                                    f"0x{exc.code:08X} ({exc.meaning})") from None
+            self.log_retries += 1
         # Every record of the upload is returned, also beyond max_count: a drive that logged
         # more since the caller read the newest seq sends them, and dropping them would lose them.
         return decode_records(data)
