@@ -10,6 +10,7 @@ counter of its own.
 from __future__ import annotations
 
 import itertools
+import signal
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -20,6 +21,12 @@ from hypothesis import settings
 # format round trip at 305 ms on this 2-core machine at load 7.
 settings.register_profile("servotune", deadline=None)
 settings.load_profile("servotune")
+
+# A shell without job control starts background commands with SIGINT ignored, and Python then
+# keeps it ignored: the tests of Ctrl-C (and the sessions they start as subprocesses, which
+# inherit the disposition) need the default handler whoever started the run.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 _channel_numbers = itertools.count()
 
