@@ -85,9 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     except JobError as exc:
         print(f"servotune {args.command}: failed: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"servotune {args.command}: interrupted", file=sys.stderr)
-        return 130
+        from tools.interrupt import exit_status
+        return exit_status(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover

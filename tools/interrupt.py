@@ -1,4 +1,5 @@
-"""Ctrl-C as a request that long jobs take at safe points, not an exception raised anywhere.
+"""Ctrl-C, SIGTERM and SIGHUP as a request that long jobs take at safe points, not an
+exception raised anywhere.
 
 Python raises KeyboardInterrupt in the main thread between any two bytecodes, also inside
 python-can's virtual bus while it holds a queue's lock: the lock then stays held and every
@@ -9,7 +10,14 @@ SYNC bursts and control cycles), raise the KeyboardInterrupt there, once. The jo
 handling (rollback, command 0, drive off) then runs undisturbed: a second Ctrl-C while it runs
 is ignored, and every step of it is bounded by its SDO timeout.
 
-Outside ``deferred()`` nothing changes: ``check()`` is a no-op and Ctrl-C behaves as usual.
+SIGTERM (``kill``, ``timeout``) and SIGHUP (a closed terminal or SSH session) would end the
+process at once, the drive left enabled and moving: inside ``deferred()`` they are taken the
+same way, raised as ``Interrupted`` (a KeyboardInterrupt that knows its signal), so every job
+handles the three alike and the command exits with 128 + the signal number after its rollback.
+A signal that arrives when no check() follows (the job's last steps) is raised as the block
+ends, so the exit status still says the job was interrupted.
+
+Outside ``deferred()`` nothing changes: ``check()`` is a no-op and the signals behave as usual.
 """
 
 from __future__ import annotations
@@ -19,32 +27,53 @@ import signal
 import threading
 import time
 
-__all__ = ["deferred", "check", "sleep", "requested"]
+__all__ = ["Interrupted", "SIGNALS", "deferred", "check", "sleep", "requested", "exit_status"]
+
+#: the signals taken at safe points inside deferred() (SIGHUP does not exist on Windows)
+SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP"))
+                if s is not None)
 
 _requested = threading.Event()
-_state = {"active": False, "raised": False}
+_state = {"active": False, "raised": False, "signum": signal.SIGINT}
+
+
+class Interrupted(KeyboardInterrupt):
+    """A deferred SIGINT, SIGTERM or SIGHUP raised at a safe point; ``signum`` says which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """The shell's status for a job ended by ``exc``: 128 + its signal (130 for a Ctrl-C)."""
+    return 128 + int(getattr(exc, "signum", signal.SIGINT))
 
 
 def _handler(signum, frame) -> None:
-    if not _state["raised"]:
+    if not _state["raised"] and not _requested.is_set():
+        _state["signum"] = signum
         _requested.set()
 
 
 @contextlib.contextmanager
 def deferred():
-    """Within this block (main thread only) Ctrl-C is taken at the next check()."""
+    """Within this block (main thread only) SIGINT, SIGTERM and SIGHUP are taken at the next
+    check(); one that came after the last check() is raised when the block ends."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, _handler)
+    previous = {s: signal.signal(s, _handler) for s in SIGNALS}
     _requested.clear()
-    _state.update(active=True, raised=False)
+    _state.update(active=True, raised=False, signum=signal.SIGINT)
     try:
         yield
+        check()
     finally:
         _state.update(active=False, raised=False)
         _requested.clear()
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def requested() -> bool:
@@ -52,15 +81,15 @@ def requested() -> bool:
 
 
 def check() -> None:
-    """Raise KeyboardInterrupt here if Ctrl-C was pressed (once per deferred block)."""
+    """Raise Interrupted here if a signal came (once per deferred block)."""
     if _requested.is_set():
         _requested.clear()
         _state["raised"] = True
-        raise KeyboardInterrupt
+        raise Interrupted(_state["signum"])
 
 
 def sleep(seconds: float) -> None:
-    """time.sleep that wakes at Ctrl-C inside deferred() and raises it (after the check)."""
+    """time.sleep that wakes at a signal inside deferred() and raises it (after the check)."""
     if _state["active"]:
         _requested.wait(max(0.0, seconds))
         check()

@@ -201,6 +201,7 @@ class TuningSession:
         self.after_cols: dict[str, np.ndarray] | None = None
         self._prev_factor: float | None = None     # inertia factor of the decision before
         self._window_recs: list[np.ndarray] = []   # records of the window being collected
+        self.result: dict | None = None            # the record, once finished or interrupted
 
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
@@ -296,19 +297,22 @@ class TuningSession:
         t0 = time.monotonic()
         tuner = self._start()
         try:
-            self.link.start_program(self.opt.program)
-            self.link.enable()
-            self._tune(tuner)
-            self._keep_best()
+            try:
+                self.link.start_program(self.opt.program)
+                self.link.enable()
+                self._tune(tuner)
+                self._keep_best()
+            except _DriveFault as exc:
+                self._recover_from_fault(exc)
+            # The validation window moves the axis on the final set: a signal there rolls
+            # back like one during the windows.
+            self._validate()
         except KeyboardInterrupt:
-            self._interrupted()
+            self._interrupted(time.monotonic() - t0)
             raise
-        except _DriveFault as exc:
-            self._recover_from_fault(exc)
         except BaseException:
             self._close_files()
             raise
-        self._validate()
         return self._finish(time.monotonic() - t0)
 
     # -- step 1: snapshot and start ------------------------------------------------------------
@@ -452,20 +456,30 @@ class TuningSession:
             if self.best.raw != self.current_raw:
                 self._restore(self.best.raw, "keeping the best set")
 
-    def _interrupted(self) -> None:
-        """Ctrl-C: roll back (to the best set with keep_best), drive off, params_after.json."""
+    def _interrupted(self, seconds: float) -> None:
+        """A signal (Ctrl-C, SIGTERM, SIGHUP): roll back (to the best set with keep_best),
+        drive off, params_after.json read back from the drive; ``self.result`` for the report."""
         link = self.link
         keep = self.opt.keep_best and self.best is not None
         what = "the best set" if keep else "the starting set"
-        self._restore(self.best.raw if keep else self.start_raw, "interrupted")
         self._close_files()
-        link.disable()
+        try:
+            self._restore(self.best.raw if keep else self.start_raw, "interrupted")
+        finally:
+            link.disable()      # whatever the restore did, the axis stops
         # What the drive holds now, read back from it (not what we think we wrote).
         held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        self.current_raw = dict(held)
+        statusword = link.statusword()
         atomic_write_json(self.out / "params_after.json", {
             "drive": link.description, "profile": self.profile.path, "interrupted": True,
-            "restored": what, "engineering": self._eng(held), "raw": held})
-        self.progress(f"interrupted: {what} restored on the drive")
+            "restored": what, "statusword": statusword, "engineering": self._eng(held),
+            "raw": held})
+        self.status = "interrupted"
+        self.error = (f"interrupted: {what} restored on the drive, drive off "
+                      f"({state_name(statusword)})")
+        self.result = self._record(seconds)
+        self.progress(self.error)
 
     def _recover_from_fault(self, exc: "_DriveFault") -> None:
         """A drive fault: reset it, put the best set (or the snapshot) back, enable again."""
@@ -493,10 +507,15 @@ class TuningSession:
         """Drive off, files closed, params_after.json; the result record."""
         self.link.disable()
         self._close_files()
-        params_after = self._eng(self.current_raw)
         atomic_write_json(self.out / "params_after.json", {
             "drive": self.link.description, "profile": self.profile.path,
-            "engineering": params_after, "raw": self.current_raw})
+            "engineering": self._eng(self.current_raw), "raw": self.current_raw})
+        self.result = self._record(seconds)
+        return self.result
+
+    def _record(self, seconds: float) -> dict:
+        """The result record (the JSON schema's scenario entry) of the session as it stands."""
+        params_after = self._eng(self.current_raw)
         return {
             "name": self.opt.name,
             "program": self.opt.program,

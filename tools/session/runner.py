@@ -22,6 +22,20 @@ def default_out_dir(prefix: str = "session") -> Path:
     return Path("servotune_out") / f"{prefix}-{stamp}"
 
 
+def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None) -> dict:
+    """session.run(), then report.md and the plots; an interrupted session reports too."""
+    try:
+        result = session.run()
+    except KeyboardInterrupt:
+        if session.result is not None:       # rolled back: say so in report.md
+            session.result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+            write_report(session, session.result)
+        raise
+    result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+    write_report(session, result)
+    return result
+
+
 def run_canopen_session(
     bus: can.BusABC,
     node_id: int,
@@ -55,9 +69,7 @@ def run_canopen_session(
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
         session = TuningSession(link, profile, options, out_dir, progress=progress)
-        result = session.run()
-        result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
-        write_report(session, result)
+        result = _run_and_report(session, true_inertia_ratio_pct)
         return result
     finally:
         try:
@@ -85,9 +97,7 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
         session = TuningSession(link, profile, options, out_dir, progress=progress)
-        result = session.run()
-        write_report(session, result)
-        return result
+        return _run_and_report(session, None)
     finally:
         link.close()
 
