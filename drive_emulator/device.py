@@ -507,3 +507,12 @@ class DriveEmulator:
         self._last_state_key = None
         self.axis.clear_faults()
         self._reset_communication()
+
+    # ------------------------------------------------------------------ other transports
+    def communication_lost(self, manufacturer: bytes = b"") -> None:
+        """A master outside CANopen went silent (the Modbus watchdog): stop the axis as a
+        heartbeat loss does (fault reaction, EMCY 0x8130)."""
+        with self._lock:
+            self._drive.fault(EmcyCode.HEARTBEAT_ERROR,
+                              ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+                              manufacturer=manufacturer, wall_limit=self.timing == "sync")

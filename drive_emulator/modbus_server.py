@@ -10,6 +10,12 @@ dictionary's lock, whichever side writes.
 Function codes: 3 (read holding), 4 (read input), 6 (write one register), 16 (write several),
 23 (write then read). Any other function code is answered with exception 01.
 
+Communication watchdog: holding register ``WATCHDOG_ADDRESS`` (500) holds a timeout in ms, 0 =
+off (the power-on value). Modbus has no heartbeat, so this is how the drive notices a master
+that died: when no request came within the timeout, ``on_watchdog`` runs once (for a
+``DriveEmulator``: ``communication_lost``, the fault reaction of a heartbeat loss); the next
+request re-arms it. The register is read and written alone (one register; anything else 02).
+
 Exception codes (SDO abort -> Modbus exception, the table ``ABORT_TO_EXCEPTION``):
 
 ==========================================  ==============================================
@@ -40,6 +46,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from contextlib import AbstractContextManager, nullcontext
 
@@ -54,9 +61,10 @@ from pymodbus.server import ModbusTcpServer
 from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import ObjectDictionary
 from protocol.vendor import LOG_RECORD_SIZE
-from protocol.vendor_modbus import (LOG_RECORD_WORDS, LOG_WINDOW_RECORDS, MapValueError,
-                                    RegisterDef, RegisterMap, Table, registers_from_bytes,
-                                    registers_from_value, value_from_registers)
+from protocol.vendor_modbus import (LOG_RECORD_WORDS, LOG_WINDOW_RECORDS, WATCHDOG_ADDRESS,
+                                    MapValueError, RegisterDef, RegisterMap, Table,
+                                    registers_from_bytes, registers_from_value,
+                                    value_from_registers)
 
 from drive_emulator.errors import EmulatorError
 
@@ -133,6 +141,31 @@ def parse_modbus_address(text: str) -> tuple[str, int]:
     return host, int(port_text)
 
 
+# --- the communication watchdog ------------------------------------------------------------------
+class CommWatchdog:
+    """No request within ``timeout_ms`` (0 = off) -> ``on_expiry()`` once, until the next one."""
+
+    def __init__(self, on_expiry=None) -> None:
+        self.timeout_ms = 0
+        self.on_expiry = on_expiry
+        self.expiries = 0            # how often it fired (diagnosis and tests)
+        self._last = time.monotonic()
+        self._expired = False
+
+    def feed(self) -> None:
+        """A request came (any request, also one answered with an exception)."""
+        self._last = time.monotonic()
+        self._expired = False
+
+    def poll(self, now: float) -> None:
+        if (self.timeout_ms and not self._expired
+                and now - self._last > self.timeout_ms / 1000.0):
+            self._expired = True
+            self.expiries += 1
+            if self.on_expiry is not None:
+                self.on_expiry()
+
+
 # --- the register view of an ObjectDictionary (no pymodbus in here) --------------------------
 class DriveRegisters:
     """Reads and writes registers of ``REGISTER_MAP`` as reads and writes of ``od``.
@@ -145,6 +178,7 @@ class DriveRegisters:
         self.od = od
         self.map = regmap if regmap is not None else RegisterMap()
         self._lock = lock if lock is not None else nullcontext()
+        self.watchdog = CommWatchdog()
 
     def _span(self, table: Table, address: int, count: int) -> list[RegisterDef]:
         rows = self.map.span(table, address, count)
@@ -157,13 +191,28 @@ class DriveRegisters:
 
     def read(self, table: Table, address: int, count: int) -> list[int]:
         """``count`` registers from ``address`` (whole values only)."""
+        self.watchdog.feed()
         with self._lock:
+            if table is Table.HOLDING and address == WATCHDOG_ADDRESS:
+                self._watchdog_span(count)
+                return [self.watchdog.timeout_ms]
             return self._read(table, address, count)
 
     def write(self, address: int, registers: Sequence[int]) -> None:
         """Write holding registers from ``address`` (whole values, address order)."""
+        self.watchdog.feed()
         with self._lock:
+            if address == WATCHDOG_ADDRESS:
+                self._watchdog_span(len(registers))
+                self.watchdog.timeout_ms = int(registers[0]) & 0xFFFF
+                return
             self._write(address, registers)
+
+    @staticmethod
+    def _watchdog_span(count: int) -> None:
+        if count != 1:
+            raise RegisterAccessError(ExcCodes.ILLEGAL_ADDRESS,
+                                      f"the watchdog register {WATCHDOG_ADDRESS} is one register")
 
     def _read(self, table: Table, address: int, count: int) -> list[int]:
         if count < 1:
@@ -382,17 +431,20 @@ class ModbusServerHandle:
 
 def start_modbus_server(od: ObjectDictionary, unit_id: int, host: str = DEFAULT_HOST,
                         port: int = DEFAULT_PORT, *,
-                        lock: "AbstractContextManager | None" = None) -> ModbusServerHandle:
+                        lock: "AbstractContextManager | None" = None,
+                        on_watchdog=None) -> ModbusServerHandle:
     """Serve ``od`` over Modbus TCP at ``host:port`` (port 0: any free port) as ``unit_id``.
 
     ``lock``: the device's own lock (re-entrant), held around every request so the device's
     read providers and write hooks run as they do for an SDO request handled by the device
     thread. For a ``DriveEmulator`` pass the lock its thread holds while handling frames and
-    stepping the axis. Returns once the server listens; cannot listen -> ModbusServerError.
+    stepping the axis. ``on_watchdog``: called (in the server's thread) when the communication
+    watchdog expires. Returns once the server listens; cannot listen -> ModbusServerError.
     """
     if not 0 <= int(unit_id) <= 255:
         raise ModbusServerError(f"Modbus unit id must be 0..255 (got {unit_id})")
     registers = DriveRegisters(od, lock=lock)
+    registers.watchdog.on_expiry = on_watchdog
     ready = threading.Event()
     state: dict = {}
 
@@ -409,10 +461,20 @@ def start_modbus_server(od: ObjectDictionary, unit_id: int, host: str = DEFAULT_
             return
         state["port"] = server.transport.sockets[0].getsockname()[1]
         ready.set()
+        watch = asyncio.ensure_future(watchdog())
         try:
             await server.serving
         finally:
+            watch.cancel()
             server.close()
+
+    async def watchdog() -> None:
+        while True:
+            await asyncio.sleep(0.01)
+            try:
+                registers.watchdog.poll(time.monotonic())
+            except Exception as exc:  # noqa: BLE001 - the server must keep serving
+                state["watchdog_error"] = exc
 
     def run() -> None:
         try:
@@ -440,4 +502,5 @@ def start_drive_modbus_server(drive, host: str = DEFAULT_HOST,
     node id, requests serialised with its control loop by the lock its thread holds while it
     handles frames and steps the axis (``DriveEmulator._lock``; the device offers no public
     name for it yet)."""
-    return start_modbus_server(drive.dictionary, drive.node_id, host, port, lock=drive._lock)
+    return start_modbus_server(drive.dictionary, drive.node_id, host, port, lock=drive._lock,
+                               on_watchdog=lambda: drive.communication_lost(b"MB"))

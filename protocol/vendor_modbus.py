@@ -49,6 +49,13 @@ LOG_RECORD_WORDS = LOG_RECORD_SIZE // 2
 LOG_WINDOW_ADDRESS = 1000
 LOG_WINDOW_WORDS = 1 + LOG_WINDOW_RECORDS * LOG_RECORD_WORDS
 
+#: Holding register of the Modbus communication watchdog: the timeout [ms], 0 = off (the
+#: power-on value, as on vendors' drives), 1..65535 ms. When no Modbus request of any kind
+#: came within it, the drive stops the axis as a heartbeat loss does (fault reaction, EMCY
+#: 0x8130); the next request re-arms it. A Modbus-only setting (no object in the dictionary,
+#: so not in REGISTER_MAP): read and written one register at a time, FC 3/6/16/23.
+WATCHDOG_ADDRESS = 500
+
 _SIGNED = {DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32}
 _BITS = {
     DataType.UNSIGNED8: 8, DataType.INTEGER8: 8, DataType.UNSIGNED16: 16,

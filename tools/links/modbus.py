@@ -11,10 +11,13 @@ it does over CANopen. What the session needs, over registers:
   window (up to 6 records per request) until the wanted count or an empty reply;
 - CiA 402: controlword 0x6040, modes of operation 0x6060, test-run program 0x2E00:1, the
   statusword from the input registers;
-- liveness: a cheap register read (the statusword); no answer -> DriveLost.
+- liveness: a cheap register read (the statusword); no answer -> DriveLost;
+- the drive's communication watchdog (holding register WATCHDOG_ADDRESS, ms, 0 = off): Modbus
+  has no heartbeat, so a session arms it and the drive stops the axis when the requests stop.
 
-Modbus has no SYNC and no heartbeat: ``advance()`` sleeps, which suits a drive in realtime
-timing. A drive in sync (lockstep) timing cannot be advanced over Modbus, so ``lockstep=True``
+Modbus has no SYNC and no heartbeat: ``advance()`` sleeps, in slices of at most
+ADVANCE_SLICE_S each ended by a statusword read that keeps the watchdog fed, which suits a
+drive in realtime timing. A drive in sync (lockstep) timing cannot be advanced over Modbus, so ``lockstep=True``
 is refused. There is no NMT either: the drive's CiA 402 machine is walked with the controlword
 alone (the emulator accepts it in PRE-OPERATIONAL, as it does for SDO).
 """
@@ -30,13 +33,15 @@ from pymodbus.exceptions import ModbusException
 
 from protocol.vendor import LOG_EMPTY_SEQ, decode_records
 from protocol.vendor_modbus import (LOG_RECORD_WORDS, LOG_WINDOW_ADDRESS, LOG_WINDOW_RECORDS,
-                                    RegisterDef, RegisterMap, Table, bytes_from_registers,
-                                    registers_from_value, value_from_registers)
+                                    WATCHDOG_ADDRESS, RegisterDef, RegisterMap, Table,
+                                    bytes_from_registers, registers_from_value,
+                                    value_from_registers)
 from tools import interrupt
 from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
 from tools.profiles.profile import DriveProfile, ParamMap
 
 _EMPTY_LOG = LOG_EMPTY_SEQ  # newest/oldest seq of an empty log (0x2F10:03/04)
+ADVANCE_SLICE_S = 0.25      # longest wall time advance() goes without a request [s]
 
 _EXCEPTION_NAMES = {
     1: "illegal function", 2: "illegal data address", 3: "illegal data value",
@@ -288,8 +293,23 @@ class ModbusLink(DriveLink):
         self._write(self._program, self.program_number(program))
         self._write(self._mode, int(tr["mode_of_operation"]))
 
+    # -- the communication watchdog ----------------------------------------------------------
+    def set_watchdog_ms(self, timeout_ms: int) -> None:
+        """Arm (1..65535 ms) or clear (0) the drive's Modbus communication watchdog."""
+        self._call(f"writing {timeout_ms} to the watchdog (holding register {WATCHDOG_ADDRESS})",
+                   lambda: self._client.write_register(WATCHDOG_ADDRESS, int(timeout_ms),
+                                                       device_id=self.unit_id))
+
+    def read_watchdog_ms(self) -> int:
+        return self._read_regs(Table.HOLDING, WATCHDOG_ADDRESS, 1, "reading the watchdog")[0]
+
     # -- time --------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
-        """Sleep (the drive runs on its own clock), then check the drive still answers."""
-        interrupt.sleep(seconds)
-        self.check_alive()
+        """Sleep (the drive runs on its own clock) in slices of at most ADVANCE_SLICE_S, each
+        ended by a statusword read: the drive still answers, and its watchdog is fed."""
+        end = time.monotonic() + max(0.0, seconds)
+        while True:
+            interrupt.sleep(min(ADVANCE_SLICE_S, max(0.0, end - time.monotonic())))
+            self.check_alive()
+            if time.monotonic() >= end:
+                return

@@ -15,6 +15,9 @@ from tools.session.report import write_report
 from tools.session.loop import SessionOptions, TuningSession
 
 TRACE_FORMATS = ("blf", "log")
+# The drive's Modbus watchdog while a session runs [ms]: the link sends a request at least every
+# 0.25 s (ModbusLink.ADVANCE_SLICE_S), a window's evaluation takes well under a second.
+MODBUS_WATCHDOG_MS = 3000
 
 
 def default_out_dir(prefix: str = "session") -> Path:
@@ -22,15 +25,19 @@ def default_out_dir(prefix: str = "session") -> Path:
     return Path("servotune_out") / f"{prefix}-{stamp}"
 
 
-def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None) -> dict:
-    """session.run(), then report.md and the plots; an interrupted session reports too."""
+def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None,
+                    done_with_drive=lambda: None) -> dict:
+    """session.run(), ``done_with_drive()``, then report.md and the plots; an interrupted
+    session reports too."""
     try:
         result = session.run()
     except KeyboardInterrupt:
+        done_with_drive()
         if session.result is not None:       # rolled back: say so in report.md
             session.result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
             write_report(session, session.result)
         raise
+    done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
     write_report(session, result)
     return result
@@ -92,14 +99,43 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
             print(f"[{options.name}] {line}", file=stream, flush=True)
 
     link = ModbusLink(host, port, unit, profile)
+    armed = False
+
+    def disarm() -> None:           # the report and the plots send no request
+        nonlocal armed
+        if armed:
+            armed = False
+            link.set_watchdog_ms(0)
+
     try:
         ident = link.connect()
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
+        armed = _arm_watchdog(link, progress)
         session = TuningSession(link, profile, options, out_dir, progress=progress)
-        return _run_and_report(session, None)
+        return _run_and_report(session, None, disarm)
     finally:
+        try:
+            disarm()
+        except LinkError:
+            pass                    # the drive is gone: its watchdog has stopped the axis
         link.close()
+
+
+def _arm_watchdog(link, progress) -> bool:
+    """Arm the drive's Modbus communication watchdog (MODBUS_WATCHDOG_MS); False when the
+    drive has none (exception 02: no such register) and the session runs without it."""
+    from tools.links.modbus import RegisterRefused
+
+    try:
+        link.set_watchdog_ms(MODBUS_WATCHDOG_MS)
+    except RegisterRefused as exc:
+        if exc.exception_code != 0x02:
+            raise
+        progress("warning: the drive has no Modbus communication watchdog: if this process "
+                 "dies, nothing stops the axis")
+        return False
+    return True
 
 
 __all__ = ["LinkError", "run_canopen_session", "run_modbus_session", "default_out_dir", "TRACE_FORMATS"]
