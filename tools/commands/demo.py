@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
 from tools.emulated.plantfile import load_plant
-from tools.commands.tune import add_session_arguments, load_profile, options_from_args
+from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
+                                 options_from_args)
 
 if TYPE_CHECKING:          # annotations only; imported where used
     from drive_emulator.plant import Plant
@@ -232,6 +233,8 @@ def run(args) -> int:
     profile = load_profile(args.profile)
     out = args.out or default_out_dir("demo")
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    for name in names:                  # every option checked before any drive starts
+        check_tuner_config(profile, options_from_args(args, name, SCENARIOS[name]))
     results = []
     for name in names:
         if not (args.quiet or args.json):

@@ -115,6 +115,17 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
                           poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
 
 
+def check_tuner_config(profile: DriveProfile, options: SessionOptions) -> None:
+    """The profile's [tuner] section with the --tuner overrides, checked before the bus is
+    opened (a range error or a typo is the user's, exit 2, not found after connecting)."""
+    from tools.session.loop import SessionError, tuner_config
+
+    try:
+        tuner_config(profile, options)
+    except SessionError as exc:
+        raise UserError(str(exc)) from None
+
+
 # The words a boolean --tuner field accepts (lower case; the input is folded to lower case).
 BOOL_WORDS = {"true": True, "false": False, "1": True, "0": False, "yes": True, "no": False,
               "on": True, "off": False}
@@ -157,6 +168,7 @@ def run(args) -> int:
 
     profile = load_profile(args.profile)
     options = options_from_args(args, args.program, args.program)
+    check_tuner_config(profile, options)
     out = args.out or default_out_dir("tune")
     if args.transport == "modbus":
         import logging

@@ -51,6 +51,11 @@ from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
 VIOLENT_RATIO = 3.0  # while the inertia estimate moves: a window 3x worse than the best ...
 VIOLENT_MARGIN_MM_S = 20.0  # ... and at least 20 mm/s worse is violent
+# Stall detection: the 100 ms log gives 10 records per s of drive time while the program runs.
+STALL_DRIVE_S = 10.0    # no new log record for this much drive time (the advances) is a stall
+STALL_WALL_S = 60.0     # ... or for this much wall time (a drive that answers but never logs)
+STALL_RECORDS = 100     # this many records in a row (10 s of log) with no command, or all
+                        # taken under another parameter set, is a stall too
 
 
 def guard_limit(best_score: float, settled: bool, guard_ratio: float) -> float:
@@ -77,6 +82,10 @@ class SessionError(ToolsError):
     """The session stopped on an error; the drive was left on a measured set (see message)."""
 
 
+class _Stall(Exception):
+    """No usable data comes (the message says why); the session rolls back and ends."""
+
+
 @dataclass
 class SessionOptions:
     """What a user chooses for one session (units in the names)."""
@@ -92,6 +101,35 @@ class SessionOptions:
     poll_s: float = 5.0  # drive time between log reads [s]
     validate: bool = True
     tuner_overrides: dict = field(default_factory=dict)
+
+
+def tuner_config(profile: DriveProfile, options: SessionOptions) -> TunerConfig:
+    """The tuner's configuration of a session: the profile's ``[tuner]`` section, then the
+    user's overrides and the session options. Checked before anything touches the bus; a bad
+    field -> SessionError naming where it came from (the profile file and section, or --tuner).
+    """
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(TunerConfig)}
+    unknown = sorted(set(profile.tuner) - known)
+    if unknown:
+        raise SessionError(
+            f"profile {profile.path}, section [tuner]: unknown field"
+            f"{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} (known: "
+            f"{', '.join(sorted(known - {'limits'}))})")
+    overrides = dict(profile.tuner)
+    overrides.update(options.tuner_overrides)
+    overrides["window_n"] = options.window
+    if options.hop is not None:
+        overrides["hop"] = options.hop
+    if options.strategy is not None:
+        overrides["strategy"] = options.strategy
+    overrides.setdefault("max_windows", options.max_windows)
+    try:
+        return TunerConfig(**overrides)
+    except (TypeError, ValueError) as exc:
+        raise SessionError(f"bad tuner configuration (profile {profile.path} [tuner] and "
+                           f"--tuner): {exc}") from None
 
 
 def score(m) -> float:
@@ -169,18 +207,7 @@ class TuningSession:
         self.out = Path(out_dir)
         self.progress = progress or (lambda line: None)
         self.table = table or default_table()
-        overrides = dict(profile.tuner)
-        overrides.update(options.tuner_overrides)
-        overrides["window_n"] = options.window
-        if options.hop is not None:
-            overrides["hop"] = options.hop
-        if options.strategy is not None:
-            overrides["strategy"] = options.strategy
-        overrides.setdefault("max_windows", options.max_windows)
-        try:
-            self.config = TunerConfig(**overrides)
-        except (TypeError, ValueError) as exc:
-            raise SessionError(f"bad tuner configuration: {exc}") from None
+        self.config = tuner_config(profile, options)
         self.settle_tol = float(getattr(self.config, "inertia_settle_tol", 0.0) or 0.05)
         self.lost_records = 0
         self.discarded_records = 0
@@ -202,6 +229,10 @@ class TuningSession:
         self._prev_factor: float | None = None     # inertia factor of the decision before
         self._window_recs: list[np.ndarray] = []   # records of the window being collected
         self.result: dict | None = None            # the record, once finished or interrupted
+        self._quiet_drive_s = 0.0                  # drive time since the last new record [s]
+        self._last_record_wall = time.monotonic()  # when the last new record came
+        self._foreign_run = 0                      # records in a row under another set
+        self._still_run = 0                        # records in a row with no command
 
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
@@ -279,17 +310,52 @@ class TuningSession:
         count = 0
         while count < n:
             self.link.advance(self.opt.poll_s)
+            self._check_fault()
             recs = self._fetch()
+            self._check_stall(recs)
             recs = recs[recs["param_set"] == (self._counter & 0xFFFF)]
             got.append(recs)
             count += len(recs)
-            self._check_fault()
         return records_to_columns(np.concatenate(got)[:n])
 
     def _check_fault(self) -> None:
+        """A fault -> _DriveFault; not enabled (another master, the drive) -> _Stall."""
         sw = self.link.statusword()
         if state_name(sw) in FAULT_STATES:
             raise _DriveFault(sw)
+        if state_name(sw) != "OPERATION ENABLED":
+            raise _Stall(f"the drive is not enabled (statusword 0x{sw:04X}, {state_name(sw)}): "
+                         "another master or the drive switched it off")
+
+    def _check_stall(self, recs: np.ndarray) -> None:
+        """After one poll: raise _Stall when no usable data has come for too long (module
+        constants STALL_*)."""
+        now = time.monotonic()
+        if len(recs) == 0:
+            self._quiet_drive_s += self.opt.poll_s
+            if (self._quiet_drive_s >= STALL_DRIVE_S
+                    or now - self._last_record_wall >= STALL_WALL_S):
+                raise _Stall(
+                    f"no new log records for {self._quiet_drive_s:.1f} s of drive time "
+                    f"({now - self._last_record_wall:.1f} s wall time): the drive's clock does "
+                    "not run (a drive in sync timing needs SYNC, which only --lockstep over "
+                    "CANopen sends) or its log is off")
+            return
+        self._quiet_drive_s = 0.0
+        self._last_record_wall = now
+        ours = recs["param_set"] == (self._counter & 0xFFFF)
+        self._foreign_run = 0 if ours[-1] else self._foreign_run + len(recs)
+        if self._foreign_run >= STALL_RECORDS:
+            raise _Stall(f"{self._foreign_run} log records in a row carry parameter set "
+                         f"{int(recs['param_set'][-1])}, not this session's "
+                         f"{self._counter & 0xFFFF}: another master applies parameters")
+        still = np.abs(recs["cmd_vel"]) < 1e-9
+        moving = np.flatnonzero(~still)
+        self._still_run = (self._still_run + len(recs) if len(moving) == 0
+                           else len(recs) - 1 - int(moving[-1]))
+        if self._still_run >= STALL_RECORDS:
+            raise _Stall(f"test-run program not running: no velocity command in the last "
+                         f"{self._still_run} log records ({self._still_run / 10:.0f} s)")
 
     # -- the session ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -310,6 +376,9 @@ class TuningSession:
         except KeyboardInterrupt:
             self._interrupted(time.monotonic() - t0)
             raise
+        except _Stall as exc:
+            what = self._roll_back("stalled", str(exc), time.monotonic() - t0)
+            raise SessionError(f"{exc}; {what}") from None
         except BaseException:
             self._close_files()
             raise
@@ -338,10 +407,13 @@ class TuningSession:
         self._next_seq = newest + 1
         tuner.inp.execute = True
         tuner.cycle()
+        self._last_record_wall = time.monotonic()
         while True:
             self.link.advance(self.opt.poll_s)
             self._check_fault()
-            for rec in self._fetch():
+            recs = self._fetch()
+            self._check_stall(recs)
+            for rec in recs:
                 if self._feed(tuner, rec):
                     return
             if tuner.out.windows_evaluated >= self.opt.max_windows:
@@ -457,14 +529,18 @@ class TuningSession:
                 self._restore(self.best.raw, "keeping the best set")
 
     def _interrupted(self, seconds: float) -> None:
-        """A signal (Ctrl-C, SIGTERM, SIGHUP): roll back (to the best set with keep_best),
-        drive off, params_after.json read back from the drive; ``self.result`` for the report."""
+        """A signal (Ctrl-C, SIGTERM, SIGHUP): roll back, drive off, params_after.json."""
+        self.progress(self._roll_back("interrupted", "interrupted", seconds))
+
+    def _roll_back(self, status: str, why: str, seconds: float) -> str:
+        """Back to the starting set (the best set with keep_best), drive off, params_after.json
+        read back from the drive; ``self.result`` for the report. Returns what was done."""
         link = self.link
         keep = self.opt.keep_best and self.best is not None
         what = "the best set" if keep else "the starting set"
         self._close_files()
         try:
-            self._restore(self.best.raw if keep else self.start_raw, "interrupted")
+            self._restore(self.best.raw if keep else self.start_raw, why)
         finally:
             link.disable()      # whatever the restore did, the axis stops
         # What the drive holds now, read back from it (not what we think we wrote).
@@ -472,14 +548,14 @@ class TuningSession:
         self.current_raw = dict(held)
         statusword = link.statusword()
         atomic_write_json(self.out / "params_after.json", {
-            "drive": link.description, "profile": self.profile.path, "interrupted": True,
-            "restored": what, "statusword": statusword, "engineering": self._eng(held),
-            "raw": held})
-        self.status = "interrupted"
-        self.error = (f"interrupted: {what} restored on the drive, drive off "
-                      f"({state_name(statusword)})")
+            "drive": link.description, "profile": self.profile.path,
+            "interrupted": status == "interrupted", "status": status, "restored": what,
+            "statusword": statusword, "engineering": self._eng(held), "raw": held})
+        done = f"{what} restored on the drive, drive off ({state_name(statusword)})"
+        self.status = status
+        self.error = f"{why}: {done}"
         self.result = self._record(seconds)
-        self.progress(self.error)
+        return self.error if status == "interrupted" else done
 
     def _recover_from_fault(self, exc: "_DriveFault") -> None:
         """A drive fault: reset it, put the best set (or the snapshot) back, enable again."""

@@ -12,7 +12,7 @@ from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
 from tools.session.report import write_report
-from tools.session.loop import SessionOptions, TuningSession
+from tools.session.loop import SessionError, SessionOptions, TuningSession
 
 TRACE_FORMATS = ("blf", "log")
 # The drive's Modbus watchdog while a session runs [ms]: the link sends a request at least every
@@ -25,13 +25,38 @@ def default_out_dir(prefix: str = "session") -> Path:
     return Path("servotune_out") / f"{prefix}-{stamp}"
 
 
+class _PendingTrace(can.Listener):
+    """The session's CAN trace: frames are held until ``open()`` names the file (once the drive
+    answered), then written there with every later frame; a failed connect writes nothing."""
+
+    def __init__(self) -> None:
+        self._held: list[can.Message] = []
+        self._logger: can.Listener | None = None
+
+    def open(self, path: Path) -> None:
+        self._logger = can.Logger(str(path))
+        for msg in self._held:
+            self._logger.on_message_received(msg)
+        self._held = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self._logger is None:
+            self._held.append(msg)
+        else:
+            self._logger.on_message_received(msg)
+
+    def stop(self) -> None:
+        if self._logger is not None:
+            self._logger.stop()
+
+
 def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None,
                     done_with_drive=lambda: None) -> dict:
     """session.run(), ``done_with_drive()``, then report.md and the plots; an interrupted
     session reports too."""
     try:
         result = session.run()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SessionError):
         done_with_drive()
         if session.result is not None:       # rolled back: say so in report.md
             session.result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
@@ -61,8 +86,7 @@ def run_canopen_session(
 ) -> dict:
     """One whole session on ``bus``; returns the scenario record (the JSON schema's entry)."""
     stream = stream or sys.stderr
-    out_dir.mkdir(parents=True, exist_ok=True)
-    trace = can.Logger(str(out_dir / f"trace.{trace_format}"))
+    trace = _PendingTrace()     # the folder and the trace file only once the drive answered
 
     def progress(line: str) -> None:
         if not quiet:
@@ -73,6 +97,8 @@ def run_canopen_session(
                        consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
     try:
         ident = link.connect()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        trace.open(out_dir / f"trace.{trace_format}")
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
         session = TuningSession(link, profile, options, out_dir, progress=progress)
@@ -92,7 +118,6 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
     from tools.links.modbus import ModbusLink
 
     stream = stream or sys.stderr
-    out_dir.mkdir(parents=True, exist_ok=True)
 
     def progress(line: str) -> None:
         if not quiet:
@@ -109,6 +134,7 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
 
     try:
         ident = link.connect()
+        out_dir.mkdir(parents=True, exist_ok=True)     # only once the drive answered
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
         armed = _arm_watchdog(link, progress)
