@@ -454,6 +454,7 @@ class TuningSession:
         why = self._guard(out, s)
         if why is not None:
             entry["guard"] = why
+            self.windows[-1]["guard_fired"] = True
             self.progress(self._progress_line(entry))
             self.progress("guard: " + why)
             self._write_entry(entry)
@@ -494,6 +495,8 @@ class TuningSession:
         self._prev_factor = float(d.inertia_factor) if d is not None else None
         settled = prev is not None and abs(prev - 1.0) <= self.settle_tol
         limit = guard_limit(self.best.score, settled, self.opt.guard_ratio)
+        if out.windows_evaluated > 1:
+            self.windows[-1]["guard_limit"] = limit        # for the per-window plot
         if out.windows_evaluated <= 1 or s <= limit:
             return None
         return (f"window MAE_vel {s:.2f} mm/s > {limit:.2f} mm/s (best {self.best.score:.2f} "

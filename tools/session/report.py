@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from tools.logs.atomic import atomic_write_text
-from tools.session.plots import plot_velocity_vs_position, plot_window_metrics
+from tools.session.plots import (plot_errors_vs_time, plot_velocity_vs_position,
+                                 plot_window_metrics)
 
 # Logical parameter -> (label as in the paper's Tables 2-5, unit)
 PARAM_LABELS = {
@@ -101,8 +102,12 @@ def write_report(session, result: dict) -> None:
         plot_velocity_vs_position(out / "velocity_vs_position.png", session.before_cols,
                                   session.after_cols, result["name"])
         plots.append("velocity_vs_position.png")
+        plot_errors_vs_time(out / "errors_vs_time.png", session.before_cols,
+                            session.after_cols, result["name"])
+        plots.append("errors_vs_time.png")
     if session.windows:
-        plot_window_metrics(out / "metrics_per_window.png", session.windows, result["name"])
+        plot_window_metrics(out / "metrics_per_window.png", session.windows, result["name"],
+                            session.config, session.after)
         plots.append("metrics_per_window.png")
     md = [f"# {title}", "", f"Drive: {session.link.description}  ", f"Profile: {session.profile.path}",
           "", "```", *summary_lines(result), "```", "", "## Windows", "",
