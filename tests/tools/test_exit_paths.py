@@ -100,10 +100,15 @@ def test_sigint_during_the_validation_window_of_a_demo_rolls_back(tmp_path):
     _assert_rolled_back(tmp_path / "demo" / "constant", signal.SIGINT, job.proc.returncode, err)
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_or_sighup_mid_demo_rolls_back_and_exits_128_plus_signal(tmp_path, signum):
+@pytest.mark.parametrize("signum, phase", [
+    (signal.SIGTERM, "window  1:"),
+    (signal.SIGHUP, "window  1:"),
+    (signal.SIGTERM, "found node 1"),          # connect / snapshot: taken at the enable
+])
+def test_sigterm_or_sighup_mid_demo_rolls_back_and_exits_128_plus_signal(tmp_path, signum,
+                                                                           phase):
     job = _demo(tmp_path / "demo", 20)
-    job.wait_for("window  1:")
+    job.wait_for(phase)
     err = job.signal_and_wait(signum)
     _assert_rolled_back(tmp_path / "demo" / "constant", signum, job.proc.returncode, err)
 
