@@ -17,6 +17,9 @@ acceleration       um/s^2                                     0x6083 0x6084 0x60
 torque             per mille of rated torque (1.27 N m)       0x6071 0x6072 0x6074 0x6077
 =================  =========================================  ==========================
 
+An entry's ``unit`` is the unit of ``raw * scale`` (mm, mm/s, mm/s^2, % with scale 0.001 or
+0.1), as the EDS writes Unit and Factor and canopen's ``.phys`` computes.
+
 Manufacturer objects, declared with their sub-indices in ``protocol.vendor`` (the family's
 manufacturer profile, which the tools read too): drive parameters 0x3003..0x3222
 (``PARAMETERS``, raw units, ``engineering = raw * scale``), parameter staging 0x3FFF, test run
@@ -139,7 +142,9 @@ def _communication(od: ObjectDictionary, node_id: int) -> None:
 
 
 def _cia402(od: ObjectDictionary) -> None:
-    um = "um"
+    # ``unit`` is the unit of raw * scale (what canopen's .phys returns): the bus carries um,
+    # um/s, um/s^2 and per mille; scale 0.001 makes mm, mm/s, mm/s^2, and 0.1 per cent
+    mm = "mm"
     od.add(_var(0x603F, "Error code", U16, RO, 0, pdo=True,
                 description="last fault: 0x8611 following error, 0x8400 over-speed, "
                             "0x8130 heartbeat lost; 0 after fault reset"))
@@ -155,49 +160,49 @@ def _cia402(od: ObjectDictionary) -> None:
                 description="1 PP, 3 PV, 8 CSP, 9 CSV, 10 CST, -1 manufacturer test run "
                             "(program in 0x2E00)"))
     od.add(_var(0x6061, "Modes of operation display", I8, RO, 0, pdo=True))
-    od.add(_var(0x6062, "Position demand value", I32, RO, 0, unit=um, scale=0.001, pdo=True,
+    od.add(_var(0x6062, "Position demand value", I32, RO, 0, unit=mm, scale=0.001, pdo=True,
                 description="um (0.001 mm)"))
     od.add(_var(0x6063, "Position actual internal value", I32, RO, 0, unit="counts",
                 pdo=True, description="encoder counts, 2^20 per motor revolution"))
-    od.add(_var(0x6064, "Position actual value", I32, RO, 0, unit=um, scale=0.001, pdo=True,
+    od.add(_var(0x6064, "Position actual value", I32, RO, 0, unit=mm, scale=0.001, pdo=True,
                 description="um (0.001 mm)"))
-    od.add(_var(0x6065, "Following error window", U32, RW, 50000, unit=um, scale=0.001,
+    od.add(_var(0x6065, "Following error window", U32, RW, 50000, unit=mm, scale=0.001,
                 description="um; 0xFFFFFFFF = following-error monitoring off"))
     od.add(_var(0x6066, "Following error time out", U16, RW, 100, unit="ms"))
-    od.add(_var(0x6067, "Position window", U32, RW, 100, unit=um, scale=0.001,
+    od.add(_var(0x6067, "Position window", U32, RW, 100, unit=mm, scale=0.001,
                 description="um; PP target reached when the move is done and |error| <= this"))
-    od.add(_var(0x606B, "Velocity demand value", I32, RO, 0, unit="um/s", scale=0.001,
+    od.add(_var(0x606B, "Velocity demand value", I32, RO, 0, unit="mm/s", scale=0.001,
                 pdo=True))
-    od.add(_var(0x606C, "Velocity actual value", I32, RO, 0, unit="um/s", scale=0.001,
+    od.add(_var(0x606C, "Velocity actual value", I32, RO, 0, unit="mm/s", scale=0.001,
                 pdo=True))
-    od.add(_var(0x6071, "Target torque", I16, RW, 0, unit="per mille", scale=0.1, pdo=True,
+    od.add(_var(0x6071, "Target torque", I16, RW, 0, unit="%", scale=0.1, pdo=True,
                 description="per mille of rated torque (1.27 N m)"))
     od.add(_var(0x6072, "Max torque", U16, RW, MAX_TORQUE_SPEC.default_raw,
-                lo=MAX_TORQUE_SPEC.min_raw, hi=MAX_TORQUE_SPEC.max_raw, unit="per mille",
+                lo=MAX_TORQUE_SPEC.min_raw, hi=MAX_TORQUE_SPEC.max_raw, unit="%",
                 scale=0.1, pdo=True,
                 description="per mille of rated torque; also limited to the motor's peak"))
-    od.add(_var(0x6074, "Torque demand", I16, RO, 0, unit="per mille", scale=0.1, pdo=True))
-    od.add(_var(0x6077, "Torque actual value", I16, RO, 0, unit="per mille", scale=0.1,
+    od.add(_var(0x6074, "Torque demand", I16, RO, 0, unit="%", scale=0.1, pdo=True))
+    od.add(_var(0x6077, "Torque actual value", I16, RO, 0, unit="%", scale=0.1,
                 pdo=True))
-    od.add(_var(0x607A, "Target position", I32, RW, 0, unit=um, scale=0.001, pdo=True,
+    od.add(_var(0x607A, "Target position", I32, RW, 0, unit=mm, scale=0.001, pdo=True,
                 description="um; PP: taken on the rising edge of controlword bit 4"))
-    od.add(_var(0x6081, "Profile velocity", U32, RW, 400000, unit="um/s", scale=0.001,
+    od.add(_var(0x6081, "Profile velocity", U32, RW, 400000, unit="mm/s", scale=0.001,
                 pdo=True))
-    od.add(_var(0x6083, "Profile acceleration", U32, RW, 2000000, lo=1, unit="um/s^2",
+    od.add(_var(0x6083, "Profile acceleration", U32, RW, 2000000, lo=1, unit="mm/s^2",
                 scale=0.001, pdo=True))
-    od.add(_var(0x6084, "Profile deceleration", U32, RW, 2000000, lo=1, unit="um/s^2",
+    od.add(_var(0x6084, "Profile deceleration", U32, RW, 2000000, lo=1, unit="mm/s^2",
                 scale=0.001, pdo=True))
-    od.add(_var(0x6085, "Quick stop deceleration", U32, RW, 10000000, lo=1, unit="um/s^2",
+    od.add(_var(0x6085, "Quick stop deceleration", U32, RW, 10000000, lo=1, unit="mm/s^2",
                 scale=0.001))
-    od.add(_var(0x60F4, "Following error actual value", I32, RO, 0, unit=um, scale=0.001,
+    od.add(_var(0x60F4, "Following error actual value", I32, RO, 0, unit=mm, scale=0.001,
                 pdo=True))
-    od.add(_var(0x60FF, "Target velocity", I32, RW, 0, unit="um/s", scale=0.001, pdo=True))
+    od.add(_var(0x60FF, "Target velocity", I32, RW, 0, unit="mm/s", scale=0.001, pdo=True))
     od.add(_var(0x6502, "Supported drive modes", U32, RO, SUPPORTED_DRIVE_MODES,
                 description="PP, PV, CSP, CSV, CST and manufacturer bit 16 = test run (-1); "
                             "a plant of kind zhao: PV and CSV only (0x00000104)"))
     od.add_record(FEED_INDEX, "Feed constant", [
         _var(FEED_INDEX, "Feed", U32, RO, int(round(DEFAULT_LEAD_MM * 1000)), sub=1,
-             unit=um, scale=0.001,
+             unit=mm, scale=0.001,
              description="um of linear travel per the shaft revolutions of sub2 (the screw "
                          "lead); rad at the motor = counts * 2 pi / 2^20, rad/s = um/s * 2 pi "
                          "/ feed"),
@@ -275,9 +280,9 @@ def _scope(od: ObjectDictionary) -> None:
     S = GeneratorSub
     od.add_record(GENERATOR_INDEX, "Signal generator", [
         _var(GENERATOR_INDEX, "Amplitude", U32, RW, 15915, sub=S.AMPLITUDE_UM_S, lo=1,
-             hi=GENERATOR_AMPLITUDE_MAX_UM_S, unit="um/s", scale=0.001,
+             hi=GENERATOR_AMPLITUDE_MAX_UM_S, unit="mm/s", scale=0.001,
              description="sine amplitude A (15915 um/s = 5 rad/s at a 20 mm lead)"),
-        _var(GENERATOR_INDEX, "Frequency", U32, RW, 1000, sub=S.FREQUENCY_MHZ, lo=1, unit="mHz",
+        _var(GENERATOR_INDEX, "Frequency", U32, RW, 1000, sub=S.FREQUENCY_MHZ, lo=1, unit="Hz",
              scale=0.001,
              description="f in mHz (used exactly: f = value / 1000 Hz); at or above half the "
                          "trace rate 0x2F30:1: abort 0x06090031"),

@@ -391,8 +391,8 @@ def test_eds_of_the_dictionary_imports_into_canopen_with_units_and_default_mappi
     od = canopen.import_od(str(path), 1)
     assert od[0x3100].min == 10 and od[0x3100].max == 30000 and od[0x3100].default == 500
     assert od[0x3101].default == 750 and od[0x3115].default == 1 and od[0x3222].default == 0
-    assert od[0x6064].unit == "um"
-    assert od[0x6071].unit == "per mille"
+    assert (od[0x6064].unit, od[0x6064].factor) == ("mm", 0.001)   # raw um * 0.001 = mm
+    assert (od[0x6071].unit, od[0x6071].factor) == ("%", 0.1)       # per mille * 0.1 = %
     assert od[0x2F10][2].data_type == canopen.objectdictionary.DOMAIN
     assert od[0x1A00][0].default == 2
     assert od[0x1A00][1].default == 0x6041 << 16 | 16   # statusword

@@ -64,7 +64,7 @@ def test_object_lists_cover_every_object_once():
         listed += [int(ini[name][str(k)], 16) for k in range(1, n + 1)]
     assert sorted(listed) == [o.index for o in od.objects()]
     assert [int(ini["MandatoryObjects"][str(k)], 16) for k in (1, 2, 3)] == [0x1000, 0x1001, 0x1018]
-    assert ini["DeviceComissioning"]["NodeID"] == "3"
+    assert "DeviceComissioning" not in ini        # a DCF section, not an EDS one
     assert ini["DeviceInfo"]["NrOfRXPDO"] == "4" and ini["DeviceInfo"]["NrOfTXPDO"] == "4"
     assert ini["1A01"]["SubNumber"] == "9"
 

@@ -218,7 +218,7 @@ def test_canopen_import_od_keeps_every_object_type_access_and_limit(eds_path):
             assert (var.min, var.max) == (e.min, e.max), where
         assert (var.unit or "") == e.unit, where
         assert var.factor == e.scale, where
-    assert theirs.node_id == NODE
+    assert "DefaultValue=$NODEID+0x" in eds_path.read_text()   # resolved to ours above
     assert theirs[0x2010].name == "Limits"
     readable = {e.access for e in ours}
     assert readable == {Access.RO, Access.RW, Access.WO, Access.CONST}
