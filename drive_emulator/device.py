@@ -21,7 +21,8 @@ an SDO request is answered after the SYNCs were simulated.
 Timing modes (``timing``):
 
 ========  ===================================================================================
-sync      each SYNC advances simulated time by 0x1006 (us); nothing moves between SYNCs.
+sync      each SYNC advances simulated time by 0x1006 (us; while 0x1006 is 0, "no SYNC
+          period" in CiA 301, by the last non-zero value); nothing moves between SYNCs.
           The same seed and the same frames give bit-identical logs.
 realtime  simulated time is paced to the wall clock (steps are run in small batches).
 free      as fast as possible (benchmarks, long simulated runs).
@@ -150,6 +151,7 @@ class DriveEmulator:
                               LOG_CAPACITY_RECORDS)
         self.axis.set_log_period(log_period_ms)
         self._servo_period_us = 1e6 / self.axis.servo_rate_hz
+        self._sync_period_us = od.get(0x1006)      # simulated per SYNC (0x1006 = 0 keeps it)
         od.set(0x6502, self.axis.supported_drive_modes)
         od.set((FEED_INDEX, 1), int(round(self.plant.bus_lead_mm * 1000.0)))
         od.set((LOG_INDEX, LogSub.PERIOD_MS), log_period_ms)
@@ -252,8 +254,9 @@ class DriveEmulator:
 
     @property
     def cycle_steps(self) -> int:
-        """Servo steps simulated per SYNC in sync timing (0x1006 / servo period)."""
-        return int(round(self.dictionary.get(0x1006) / self._servo_period_us))
+        """Servo steps simulated per SYNC in sync timing (0x1006 / servo period; while 0x1006
+        is 0, the last non-zero period)."""
+        return int(round(self._sync_period_us / self._servo_period_us))
 
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
@@ -465,11 +468,18 @@ class DriveEmulator:
 
     # ------------------------------------------------------------------ communication objects
     def _on_cycle_period(self, value: int) -> None:
+        """0x1006: a multiple of the servo period, or 0 (CiA 301: no SYNC period). With 0 a
+        SYNC in sync timing still advances the last non-zero period: the drive's servo clock
+        does not stop because the master stopped declaring its cycle, and an axis frozen
+        between SYNCs would look like a dead drive."""
+        if value == 0:
+            return
         steps = value / self._servo_period_us
-        if value <= 0 or abs(steps - round(steps)) > 1e-9:
+        if value < 0 or abs(steps - round(steps)) > 1e-9:
             raise SdoAbortError(SdoAbortCode.VALUE_RANGE, 0x1006, 0,
-                                f"must be a positive multiple of the servo period "
+                                f"must be 0 or a positive multiple of the servo period "
                                 f"({self._servo_period_us:g} us)")
+        self._sync_period_us = value
 
     def _on_consumer_entry(self, sub: int, value: int) -> None:
         entries = [self.dictionary.get((0x1016, s)) for s in range(1, 5)]
@@ -488,6 +498,7 @@ class DriveEmulator:
 
     def _reset_communication(self) -> None:
         self._restore(0x1000, 0x1FFF)
+        self._sync_period_us = self.dictionary.get(0x1006)
         self._pdo.reset()
         self._hb.set_period(self.dictionary.get(0x1017))
         self._hb_consumer.configure([])

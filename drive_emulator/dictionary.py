@@ -102,8 +102,9 @@ def _communication(od: ObjectDictionary, node_id: int) -> None:
                 description="bit 0 generic, bit 4 communication, bit 5 device profile"))
     od.add(_var(0x1005, "COB-ID SYNC", U32, RO, 0x80))
     od.add(_var(0x1006, "Communication cycle period", U32, RW, 10000, unit="us",
-                description="sync timing: simulated time advanced per SYNC; must be a "
-                            "multiple of the servo period (500 us at 2 kHz)"))
+                description="sync timing: simulated time advanced per SYNC; a multiple of "
+                            "the servo period (500 us at 2 kHz), or 0: no SYNC period (CiA "
+                            "301), a SYNC then advances the last non-zero period"))
     od.add(_var(0x1008, "Manufacturer device name", DataType.VISIBLE_STRING, CONST,
                 "servotune emulated 400 W servo drive"))
     od.add(_var(0x1009, "Manufacturer hardware version", DataType.VISIBLE_STRING, CONST,

@@ -9,13 +9,63 @@ code under test.
 from __future__ import annotations
 
 import configparser
+import itertools
+import time
 
+import can
 import canopen
 import pytest
 
+from drive_emulator import DriveEmulator
 from tools.cli import main
 
 VENDOR_ID, PRODUCT_CODE, REVISION = 0xA5E, 0x400, 0x10000
+NODE = 5
+SAVE, LOAD = 0x65766173, 0x64616F6C     # CiA 301 signatures "save", "load"
+_channels = itertools.count()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    """``make(**DriveEmulator kwargs) -> (emulator, node, network)``: the emulator in sync
+    timing and a canopen RemoteNode built from the drive's own exported EDS; no SYNC runs
+    unless a test sends one (``network.sync.transmit()``)."""
+    eds = exported_eds(tmp_path, NODE)
+    made = []
+
+    def make(**kwargs):
+        channel = f"conformance-{next(_channels)}"
+        device_bus = can.Bus(interface="virtual", channel=channel)
+        emulator = DriveEmulator(device_bus, node_id=NODE, timing="sync", **kwargs)
+        network = canopen.Network()
+        network.connect(interface="virtual", channel=channel)
+        node = network.add_node(NODE, eds)
+        node.sdo.RESPONSE_TIMEOUT = 2.0     # a shared test machine
+        made.append((emulator, network, device_bus))
+        emulator.start()
+        return emulator, node, network
+
+    yield make
+    for emulator, network, device_bus in made:
+        network.disconnect()
+        emulator.stop()
+        device_bus.shutdown()
+
+
+def wait_until(predicate, timeout: float = 3.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def syncs(node, network, n: int) -> None:
+    """Send n SYNCs and return once the drive has simulated them (an SDO answer comes after)."""
+    for _ in range(n):
+        network.sync.transmit()
+    node.sdo[0x1001].raw
 
 
 def exported_eds(tmp_path, node: int) -> str:
@@ -89,3 +139,46 @@ def _variables(od):
             yield obj
         else:
             yield from obj.values()
+
+
+# --- item 9: 0x1006 = 0 ----------------------------------------------------------------------
+def test_cycle_period_0_is_accepted_and_a_sync_keeps_the_last_period(rig):
+    emulator, node, network = rig()
+    node.sdo[0x1006].raw = 5000
+    node.sdo[0x1006].raw = 0                  # CiA 301: 0 = no SYNC period (not used)
+    assert node.sdo[0x1006].raw == 0
+    t0 = emulator.sim_time_s
+    syncs(node, network, 10)
+    assert emulator.sim_time_s - t0 == pytest.approx(10 * 0.005)
+
+
+# --- item 10: EMCY register = 0x1001, and the error reset ------------------------------------
+def test_emcy_register_matches_0x1001_and_an_error_reset_follows(rig):
+    emulator, node, network = rig()
+    node.nmt.state = "OPERATIONAL"
+    assert wait_until(lambda: emulator.nmt_state == 0x05)
+    network.send_message(0x200 + NODE, b"\x06")           # RPDO1 maps 3 bytes
+    emcy = node.emcy.wait(0x8210, timeout=3.0)
+    assert emcy is not None
+    assert emcy.register & 0x11 == 0x11                   # generic + communication
+    assert node.sdo[0x1001].raw == emcy.register
+    network.send_message(0x200 + NODE, b"\x00\x00\x00")   # a good RPDO1: the error is gone
+    reset = node.emcy.wait(0x0000, timeout=3.0)
+    assert reset is not None
+    assert reset.register == node.sdo[0x1001].raw == 0
+    assert node.emcy.active == []
+
+
+# --- item 11: 0x1011 "load", then a reset ----------------------------------------------------
+def test_restore_defaults_holds_after_reset_node_and_restart(rig, tmp_path):
+    path = tmp_path / "params.json"
+    emulator, node, network = rig(params_file=path)
+    node.sdo[0x3100].raw = 700
+    node.sdo[0x1010][1].raw = SAVE
+    node.sdo[0x1011][1].raw = LOAD
+    node.nmt.send_command(0x81)                            # reset node
+    node.nmt.wait_for_bootup(3.0)
+    assert node.sdo[0x3100].raw == 500                     # the factory value (paper Table 2)
+    emulator.stop()
+    _, node2, _ = rig(params_file=path)                   # power cycle: a new process
+    assert node2.sdo[0x3100].raw == 500

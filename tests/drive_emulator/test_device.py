@@ -275,7 +275,7 @@ def test_sync_timing_advances_only_with_sync_by_the_cycle_period(rig):
 
 def test_cycle_period_that_is_not_a_servo_multiple_aborts(rig):
     r = rig()
-    for value in (0, 750, 10_001):
+    for value in (750, 10_001):                           # 0 is allowed: no SYNC period
         with pytest.raises(SdoAbortError) as info:
             r.sdo.write(0x1006, 0, value, U32)
         assert info.value.code == 0x06090030
