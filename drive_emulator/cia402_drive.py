@@ -133,6 +133,8 @@ class Cia402Drive:
         self._gen: ProfileGenerator | None = None
         self._pp_ack = False
         self._fault_code = 0
+        self._fault_register = 0     # 0x1001 bits of the drive fault
+        self.comm_register = 0       # 0x1001 bits of the node's communication errors
         self._fault_sim_t0 = 0.0
         self._fault_wall_t0 = 0.0
         self._fault_wall_limit = False
@@ -449,6 +451,19 @@ class Cia402Drive:
         return self.axis.at_standstill and abs(self.axis.cmd_vel_mm_s) < 1e-6
 
     # ------------------------------------------------------------------ faults
+    @property
+    def error_register(self) -> int:
+        """0x1001: the drive fault's bits and the node's communication bits (CiA 301: bit 0
+        generic is set while any error is)."""
+        register = self._fault_register | self.comm_register
+        return register | ErrorRegister.GENERIC if register else 0
+
+    def show_error_register(self) -> int:
+        """Write :attr:`error_register` to 0x1001 and return it (what an EMCY carries)."""
+        register = self.error_register
+        self.dictionary.set(0x1001, register)
+        return register
+
     def fault(self, code: int, register: int, manufacturer: bytes = b"",
               wall_limit: bool = False) -> None:
         """Enter the fault reaction (transition 13) unless already faulted; ``wall_limit``:
@@ -460,8 +475,8 @@ class Cia402Drive:
         od = self.dictionary
         self._fault_code = int(code)
         od.set(0x603F, int(code))
-        od.set(0x1001, int(register))
-        self._send_emcy(int(code), int(register), manufacturer)
+        self._fault_register = int(register)
+        self._send_emcy(int(code), self.show_error_register(), manufacturer)
         self.state = State.FAULT_REACTION_ACTIVE                   # transition 13
         self._fault_sim_t0 = self.axis.t_s
         self._fault_wall_t0 = time.monotonic()
@@ -484,9 +499,9 @@ class Cia402Drive:
     def _fault_reset(self) -> None:
         self.axis.clear_faults()
         self._fault_code = 0
+        self._fault_register = 0
         self.dictionary.set(0x603F, 0)
-        self.dictionary.set(0x1001, 0)
-        self._send_emcy(EmcyCode.NO_ERROR, 0, b"")
+        self._send_emcy(EmcyCode.NO_ERROR, self.show_error_register(), b"")
         self.state = State.SWITCH_ON_DISABLED                      # transition 15
 
     # ------------------------------------------------------------------ statusword

@@ -405,11 +405,19 @@ class DriveEmulator:
             self._advance(self.cycle_steps)
 
     def _report_pdo_errors(self) -> None:
+        """EMCY for each PDO error, with 0x1001 as it now is; once no RPDO has a length error
+        any more (a frame of the right length came), EMCY 0x0000 with what 0x1001 then holds
+        (CiA 301: the error reset)."""
+        drive = self._drive
         while self._pdo.errors:
             exc = self._pdo.errors.pop(0)
             code = getattr(exc, "emcy_code", None)
             if code:
-                self._send_emcy(int(code), ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)
+                drive.comm_register = ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION
+                self._send_emcy(int(code), drive.show_error_register())
+        if drive.comm_register and not self._pdo.length_faults:
+            drive.comm_register = 0
+            self._send_emcy(EmcyCode.NO_ERROR, drive.show_error_register())
 
     def _boot(self) -> None:
         with self._lock:
@@ -498,6 +506,9 @@ class DriveEmulator:
 
     def _reset_communication(self) -> None:
         self._restore(0x1000, 0x1FFF)
+        self._pdo.length_faults.clear()
+        self._drive.comm_register = 0
+        self._drive.show_error_register()
         self._sync_period_us = self.dictionary.get(0x1006)
         self._pdo.reset()
         self._hb.set_period(self.dictionary.get(0x1017))

@@ -296,7 +296,9 @@ class PdoScheduler:
       never closer than the inhibit time; each starts with one transmission.
     - ``on_rpdo(can_id, data)``: True when a valid RPDO has this COB-ID; events (254/255)
       are applied at once, synchronous ones at the next SYNC. Failures are kept in
-      ``errors`` (newest last, at most 32) for the device to report as EMCY.
+      ``errors`` (newest last, at most 32) for the device to report as EMCY; the RPDOs whose
+      last frame was too short (0x8210) are in ``length_faults`` until a frame of the right
+      length comes (the device then reports the error gone).
     Communication parameters are read from the dictionary on every call, so a
     reconfiguration takes effect immediately.
     """
@@ -306,6 +308,7 @@ class PdoScheduler:
         self.n_rpdo = pdo_count(od, "rpdo")
         self.n_tpdo = pdo_count(od, "tpdo")
         self.errors: list[PdoError] = []
+        self.length_faults: set[int] = set()     # RPDOs whose last frame was too short
         self.reset()
 
     def reset(self) -> None:
@@ -325,6 +328,18 @@ class PdoScheduler:
         self.errors.append(exc)
         del self.errors[:-32]
 
+    def _apply(self, n: int, data: bytes) -> None:
+        """Unpack RPDO ``n``; a length error is kept in ``length_faults`` until that RPDO
+        comes with the right length (the error is gone, CiA 301)."""
+        try:
+            unpack_pdo(self.od, "rpdo", n, data)
+        except PdoError as exc:
+            self._record(exc)
+            if exc.emcy_code == EmcyCode.PDO_LENGTH:
+                self.length_faults.add(n)
+                return
+        self.length_faults.discard(n)
+
     def _send(self, n: int, cobid: int) -> tuple[int, bytes] | None:
         if self.od.get((map_index("tpdo", n), 0)) == 0:
             return None
@@ -336,10 +351,7 @@ class PdoScheduler:
 
     def on_sync(self, counter: int | None = None) -> list[tuple[int, bytes]]:
         for n, data in sorted(self._rx_buffer.items()):
-            try:
-                unpack_pdo(self.od, "rpdo", n, data)
-            except PdoError as exc:
-                self._record(exc)
+            self._apply(n, data)
         self._rx_buffer.clear()
         out = []
         for n, tx in self._tx.items():
@@ -394,9 +406,6 @@ class PdoScheduler:
             if tt <= TransmissionType.SYNC_MAX:
                 self._rx_buffer[n] = bytes(data)
             else:
-                try:
-                    unpack_pdo(self.od, "rpdo", n, data)
-                except PdoError as exc:
-                    self._record(exc)
+                self._apply(n, data)
             return True
         return False
