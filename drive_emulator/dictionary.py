@@ -119,7 +119,7 @@ def _communication(od: ObjectDictionary, node_id: int) -> None:
     od.add_record(LOAD_INDEX, "Restore default parameters", [
         _var(LOAD_INDEX, "Restore all default parameters", U32, RW, 1, sub=1,
              description='write 0x64616F6C ("load") to restore the factory parameters '
-                         'at once (the file is unchanged until the next save)'),
+                         'at once and in the --params file (so also after the next reset)'),
     ], ObjectType.ARRAY)
     od.add(_var(0x1014, "COB-ID EMCY", U32, RO, emcy_cobid(node_id)))
     od.add_record(0x1016, "Consumer heartbeat time", [

@@ -12,7 +12,9 @@ object dictionary shows them and the axis takes a changed set at the next servo-
 - 0x3FFF:04 is the number of sets the axis has applied plus one while a set waits for the next
   step boundary.
 - 0x1010:01 "save" writes the active set to the --params file (atomically); 0x1011:01 "load"
-  applies the factory set at once and leaves the file as it is until the next save.
+  applies the factory set at once and writes it to the --params file too, so that the next
+  reset node or power-on starts with the defaults (CiA 301: restored defaults are valid from
+  the next reset on; a file left as it was would bring the stored set back).
 
 Refusals are SDO aborts: an impossible value 0x06090030, a save or load without its signature
 or a save without a file 0x08000020.
@@ -211,4 +213,11 @@ class ParameterStore:
             raise SdoAbortError(SdoAbortCode.CANNOT_STORE, LOAD_INDEX, 1,
                                 'write 0x64616F6C ("load") to restore the defaults')
         self._staged.clear()
-        self.set_active(factory_raw())
+        factory = factory_raw()
+        if self.params_file is not None:    # CiA 301: the defaults from the next reset on
+            try:
+                write_params_file(self.params_file, factory)
+            except OSError as exc:
+                raise SdoAbortError(SdoAbortCode.CANNOT_STORE, LOAD_INDEX, 1,
+                                    f"cannot write {self.params_file}: {exc.strerror}") from None
+        self.set_active(factory)

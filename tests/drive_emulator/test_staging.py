@@ -130,7 +130,7 @@ def test_save_restart_load_round_trip(rig, tmp_path):
     syncs2(1)
     sdo2.read(0x6041, 0, U16)
     assert restarted.axis.params == DriveParams()
-    assert json.loads(path.read_text())["parameters"]["0x3100"] == 700   # file untouched
+    assert json.loads(path.read_text())["parameters"]["0x3100"] == 500   # defaults stored
 
 
 def test_save_and_load_refuse_wrong_signature_and_missing_file(rig):
