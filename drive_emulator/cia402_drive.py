@@ -16,6 +16,8 @@ Decisions where CiA 402 leaves room (also in docs/emulator_device.md):
   disabled at standstill (or after 1 s of simulated time) -> FAULT. After heartbeat loss in
   sync timing no SYNC may come any more, so the reaction is also ended after 1 s of wall time
   (``check_wall_time``).
+- Abort connection (0x6007, default 1 = fault): see ``abort_connection``; the node calls it on
+  NMT STOPPED and on heartbeat loss.
 - The signal generator (0x2F20) runs only in OPERATION ENABLED in PV or CSV; leaving that
   state or mode, or a fault, aborts it.
 """
@@ -485,6 +487,24 @@ class Cia402Drive:
             self._decelerate(od.get(0x6085) / 1000.0)
         else:
             self._end_fault_reaction()
+
+    def abort_connection(self, code: int, register: int, manufacturer: bytes = b"",
+                         wall_limit: bool = False) -> bool:
+        """The reaction of 0x6007 to a lost connection (NMT STOPPED, heartbeat loss): 1 the
+        fault ``code`` (in any state, as a fault would), 2 disable voltage, 3 quick stop (in
+        OPERATION ENABLED, with 0x605A), 0 nothing. True when it raised the fault (whose EMCY
+        then went out)."""
+        option = self.dictionary.get(0x6007)
+        if option == 1:
+            self.fault(code, register, manufacturer, wall_limit)
+            return True
+        if option == 2 and self.state in _VOLTAGE_STATES and self.state not in (
+                State.FAULT_REACTION_ACTIVE,):
+            self._disable()
+            self.state = State.SWITCH_ON_DISABLED          # transitions 7, 9, 10 or 12
+        elif option == 3 and self.state is State.OPERATION_ENABLED:
+            self._transition(State.QUICK_STOP_ACTIVE, 11)
+        return False
 
     def check_wall_time(self, now: float) -> None:
         """End a wall-limited fault reaction that has lasted FAULT_REACTION_WALL_S."""

@@ -166,6 +166,7 @@ class DriveEmulator:
         self._pdo = PdoScheduler(od)
         self._hb = HeartbeatProducer(od.get(0x1017))
         self._hb_consumer = HeartbeatConsumer()
+        self._lost_nodes: set[int] = set()          # heartbeats lost without a fault (0x6007)
         self._frame_time: float | None = None       # arrival of the frame in hand (monotonic)
         self._epoch_minus_mono = time.time() - time.monotonic()   # python-can stamps: epoch
         self._emcy_id = emcy_cobid(self.node_id)
@@ -377,6 +378,12 @@ class DriveEmulator:
         new = self._nmt.handle(data)
         if new is None:
             return
+        if new is NmtState.STOPPED and before is not NmtState.STOPPED:
+            # 0x6007 (CiA 402); no EMCY can go out in STOPPED, 0x603F/0x1001 say why. In sync
+            # timing no SYNC is taken in STOPPED, so a fault reaction ends on the wall clock.
+            self._drive.abort_connection(EmcyCode.COMMUNICATION,
+                                         ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+                                         wall_limit=self.timing == "sync")
         if self._nmt.bootup_pending:
             if self._nmt.reset is NmtCommand.RESET_NODE:
                 self._reset_node()
@@ -392,6 +399,9 @@ class DriveEmulator:
             return
         state = parse_heartbeat(data)
         self._hb_consumer.on_heartbeat(node, self._bus_now(), state)
+        if node in self._lost_nodes:
+            self._lost_nodes.discard(node)
+            self._comm_error_gone()
 
     def _on_sync(self, data: bytes) -> None:
         counter = parse_sync(data)
@@ -404,6 +414,25 @@ class DriveEmulator:
         if self.timing == "sync":
             self._advance(self.cycle_steps)
 
+    def _on_heartbeat_lost(self, node: int) -> None:
+        """0x6007's reaction; but for a fault (option 1, whose EMCY the fault sends) the loss
+        is a communication error: EMCY 0x8130 now, EMCY 0x0000 when the node is heard again."""
+        register = ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION
+        if self._drive.abort_connection(EmcyCode.HEARTBEAT_ERROR, register, bytes([node]),
+                                        wall_limit=self.timing == "sync"):
+            return
+        self._lost_nodes.add(node)
+        self._drive.comm_register = register
+        self._send_emcy(EmcyCode.HEARTBEAT_ERROR, self._drive.show_error_register(),
+                        bytes([node]))
+
+    def _comm_error_gone(self) -> None:
+        """EMCY 0x0000 once no communication error is left (CiA 301 error reset)."""
+        drive = self._drive
+        if drive.comm_register and not self._pdo.length_faults and not self._lost_nodes:
+            drive.comm_register = 0
+            self._send_emcy(EmcyCode.NO_ERROR, drive.show_error_register())
+
     def _report_pdo_errors(self) -> None:
         """EMCY for each PDO error, with 0x1001 as it now is; once no RPDO has a length error
         any more (a frame of the right length came), EMCY 0x0000 with what 0x1001 then holds
@@ -415,9 +444,7 @@ class DriveEmulator:
             if code:
                 drive.comm_register = ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION
                 self._send_emcy(int(code), drive.show_error_register())
-        if drive.comm_register and not self._pdo.length_faults:
-            drive.comm_register = 0
-            self._send_emcy(EmcyCode.NO_ERROR, drive.show_error_register())
+        self._comm_error_gone()
 
     def _boot(self) -> None:
         with self._lock:
@@ -450,10 +477,7 @@ class DriveEmulator:
                 if self._hb.tick(now) and self._nmt.state is not NmtState.BOOTUP:
                     self._send(self._hb_id, build_heartbeat(self._nmt.state))
                 for node in self._hb_consumer.check(self._bus_now()):
-                    self._drive.fault(EmcyCode.HEARTBEAT_ERROR,
-                                      ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
-                                      manufacturer=bytes([node]),
-                                      wall_limit=self.timing == "sync")
+                    self._on_heartbeat_lost(node)
                 if self._nmt.pdo_allowed:
                     self._after_frame()
                     for cobid, payload in self._pdo.on_time(now):
@@ -507,6 +531,7 @@ class DriveEmulator:
     def _reset_communication(self) -> None:
         self._restore(0x1000, 0x1FFF)
         self._pdo.length_faults.clear()
+        self._lost_nodes.clear()
         self._drive.comm_register = 0
         self._drive.show_error_register()
         self._sync_period_us = self.dictionary.get(0x1006)

@@ -57,6 +57,9 @@ LOAD_INDEX = 0x1011
 SAVE_SIGNATURE = 0x65766173     # "save" in little-endian ASCII (CiA 301)
 LOAD_SIGNATURE = 0x64616F6C     # "load"
 
+# 0x6007 (CiA 402): 1 = fault, so an axis whose master went away or stopped the node stops and
+# says why in 0x603F; it is also what the drive did on heartbeat loss before 0x6007 existed
+ABORT_CONNECTION_DEFAULT = 1
 DEFAULT_LEAD_MM = 20.0          # screw lead of the default plant (0x6092 factory value)
 TRACE_RATE_DEFAULT_HZ = 2000
 
@@ -146,6 +149,11 @@ def _cia402(od: ObjectDictionary) -> None:
     # ``unit`` is the unit of raw * scale (what canopen's .phys returns): the bus carries um,
     # um/s, um/s^2 and per mille; scale 0.001 makes mm, mm/s, mm/s^2, and 0.1 per cent
     mm = "mm"
+    od.add(_var(0x6007, "Abort connection option code", I16, RW, ABORT_CONNECTION_DEFAULT,
+                lo=0, hi=3,
+                description="reaction to NMT STOPPED and to a lost heartbeat (0x1016): 0 no "
+                            "action, 1 fault (EMCY, fault reaction), 2 disable voltage, 3 quick "
+                            "stop (0x605A)"))
     od.add(_var(0x603F, "Error code", U16, RO, 0, pdo=True,
                 description="last fault: 0x8611 following error, 0x8400 over-speed, "
                             "0x8130 heartbeat lost; 0 after fault reset"))

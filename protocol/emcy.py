@@ -18,6 +18,7 @@ class EmcyCode(IntEnum):
     EXCESS_TEMPERATURE = 0x4210
     DATA_STORAGE = 0x5530
     INTERNAL_SOFTWARE = 0x6100
+    COMMUNICATION = 0x8100        # communication, generic (here: NMT STOPPED, 0x6007 = 1)
     CAN_OVERRUN = 0x8110
     HEARTBEAT_ERROR = 0x8130      # life guard / heartbeat error
     PDO_LENGTH = 0x8210           # PDO not processed due to length error (CiA 301)

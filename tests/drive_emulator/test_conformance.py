@@ -17,6 +17,7 @@ import canopen
 import pytest
 
 from drive_emulator import DriveEmulator
+from drive_emulator.device import State
 from tools.cli import main
 
 VENDOR_ID, PRODUCT_CODE, REVISION = 0xA5E, 0x400, 0x10000
@@ -36,7 +37,8 @@ def rig(tmp_path):
     def make(**kwargs):
         channel = f"conformance-{next(_channels)}"
         device_bus = can.Bus(interface="virtual", channel=channel)
-        emulator = DriveEmulator(device_bus, node_id=NODE, timing="sync", **kwargs)
+        kwargs.setdefault("timing", "sync")
+        emulator = DriveEmulator(device_bus, node_id=NODE, **kwargs)
         network = canopen.Network()
         network.connect(interface="virtual", channel=channel)
         node = network.add_node(NODE, eds)
@@ -182,3 +184,62 @@ def test_restore_defaults_holds_after_reset_node_and_restart(rig, tmp_path):
     emulator.stop()
     _, node2, _ = rig(params_file=path)                   # power cycle: a new process
     assert node2.sdo[0x3100].raw == 500
+
+
+# --- item 13: 0x6007 abort connection option code -----------------------------------------
+def moving_in_pv(rig, option: int | None):
+    """A drive in free timing (time runs without SYNCs) moving at 100 mm/s in PV, 0x6007 =
+    ``option`` (None: the factory value), then NMT STOPPED by the canopen master."""
+    emulator, node, network = rig(timing="free")
+    if option is not None:
+        node.sdo[0x6007].raw = option
+    node.sdo[0x6060].raw = 3                              # PV
+    for word in (0x06, 0x07, 0x0F):
+        node.sdo[0x6040].raw = word
+    node.sdo[0x60FF].raw = 100_000                        # um/s
+    assert wait_until(lambda: abs(emulator.axis.act_vel_mm_s - 100.0) < 10.0, timeout=5.0)
+    node.nmt.state = "STOPPED"
+    assert wait_until(lambda: emulator.nmt_state == 0x04)
+    return emulator, node
+
+
+def test_abort_connection_factory_value_is_fault_on_nmt_stopped(rig):
+    emulator, node = moving_in_pv(rig, None)
+    assert wait_until(lambda: emulator.state is State.FAULT, timeout=5.0)
+    assert not emulator.axis.enabled
+    node.nmt.state = "PRE-OPERATIONAL"
+    assert node.sdo[0x6007].raw == 1                      # the documented default
+    assert node.sdo[0x603F].raw != 0
+
+
+@pytest.mark.parametrize("option, final", [(2, State.SWITCH_ON_DISABLED),
+                                           (3, State.SWITCH_ON_DISABLED)])
+def test_abort_connection_disable_voltage_and_quick_stop_stop_the_axis(rig, option, final):
+    emulator, _ = moving_in_pv(rig, option)
+    assert wait_until(lambda: emulator.state is final, timeout=5.0)
+    assert not emulator.axis.enabled
+    assert wait_until(lambda: abs(emulator.axis.act_vel_mm_s) < 5.0)   # was 100 mm/s
+
+
+def test_abort_connection_0_keeps_the_axis_moving(rig):
+    emulator, _ = moving_in_pv(rig, 0)
+    time.sleep(0.3)
+    assert emulator.state is State.OPERATION_ENABLED
+    assert abs(emulator.axis.act_vel_mm_s - 100.0) < 10.0
+
+
+def test_abort_connection_quick_stop_on_heartbeat_loss_reports_and_resets_the_error(rig):
+    emulator, node, network = rig()
+    master = 0x21
+    node.sdo[0x6007].raw = 3
+    node.sdo[0x1016][1].raw = master << 16 | 300          # watch node 0x21, 300 ms
+    for word in (0x06, 0x07, 0x0F):
+        node.sdo[0x6040].raw = word
+    network.send_message(0x700 + master, b"\x05")         # heard once, then silent
+    emcy = node.emcy.wait(0x8130, timeout=3.0)
+    assert emcy is not None and emcy.data[0] == master
+    assert emulator.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED)   # no fault
+    assert node.sdo[0x1001].raw == emcy.register and emcy.register & 0x11 == 0x11
+    network.send_message(0x700 + master, b"\x05")         # the master is back
+    reset = node.emcy.wait(0x0000, timeout=3.0)
+    assert reset is not None and reset.register == node.sdo[0x1001].raw == 0
