@@ -46,7 +46,6 @@ State = Cia402State      # the power states, from protocol.cia402
 
 FAULT_REACTION_SIM_S = 1.0      # longest deceleration before the power stage is switched off
 FAULT_REACTION_WALL_S = 1.0     # ... after heartbeat loss in sync timing (no SYNC may come)
-PV_WINDOW_MM_S = 10.0           # PV/CSV target reached: |actual - target velocity| below this
 FOLLOWING_OFF = 0xFFFFFFFF      # 0x6065 value: following-error monitoring off
 _POSITION_MODES = (MODE_PP, MODE_CSP, TEST_RUN_MODE, 0)   # following error supervised
 _VELOCITY_MODES = (MODE_PV, MODE_CSV)
@@ -142,6 +141,7 @@ class Cia402Drive:
         self._fault_wall_limit = False
         self._qs_sim_t0 = 0.0
         self._vel_offset_mm_s = 0.0
+        self._reset_velocity_window()
         self.axis.set_enabled(False)
 
     # ------------------------------------------------------------------ the controlword
@@ -248,6 +248,7 @@ class Cia402Drive:
             self._scope_abort()                 # a mode change ends a generator run
         self.mode = mode
         od.set(0x6061, mode)
+        self._reset_velocity_window()
         self._gen = None
         self._pp_ack = False
         if self.state is not State.OPERATION_ENABLED:
@@ -317,9 +318,48 @@ class Cia402Drive:
                 math.inf if window_um == FOLLOWING_OFF else window_um / 1000.0, timeout_ms)
 
     def _set_velocity_target(self, vel_mm_s: float) -> None:
-        """The velocity target of PV/CSV (0x60FF, 0 when halted): the generator's offset."""
+        """The velocity target of PV/CSV (0x60FF, 0 when halted): the generator's offset. A
+        target that moved by more than the velocity window is not reached (yet)."""
+        if abs(vel_mm_s - self._vel_offset_mm_s) > self.dictionary.get(0x606D) / 1000.0:
+            self._reset_velocity_window()
         self._vel_offset_mm_s = vel_mm_s
         self.axis.set_velocity_target(vel_mm_s)
+
+    # ------------------------------------------------------------------ velocity window
+    def _reset_velocity_window(self) -> None:
+        self._vel_reached = False
+        self._vel_in_s = 0.0        # how long the velocity has been in the window (s)
+        self._vel_out_s = 0.0       # ... out of it
+
+    def _velocity_window(self, pos0_mm: float, t0_s: float) -> None:
+        """PV/CSV "target reached" (CiA 402 0x606D velocity window, 0x606E window time).
+
+        The velocity judged is the mean over the cycles just simulated (position change /
+        time), not one servo sample: the sampled velocity carries the encoder's noise (about
+        6 mm/s rms on the default plant, peaks beyond the 10 mm/s window every few ms), its
+        mean over 10 ms about 0.5 mm/s. The bit is set once that velocity has been in the
+        window for 0x606E, and cleared once it has been out of it for 0x606E (hysteresis in
+        time), or at once when the target moves by more than the window."""
+        if not self._operating(*_VELOCITY_MODES):
+            self._reset_velocity_window()
+            return
+        axis = self.axis
+        dt = axis.t_s - t0_s
+        if dt <= 0.0:
+            return
+        od = self.dictionary
+        hold_s = od.get(0x606E) / 1000.0 - 1e-9
+        mean = (axis.act_pos_mm - pos0_mm) / dt
+        if abs(mean - self._vel_offset_mm_s) <= od.get(0x606D) / 1000.0:
+            self._vel_in_s += dt
+            self._vel_out_s = 0.0
+            if self._vel_in_s >= hold_s:
+                self._vel_reached = True
+        else:
+            self._vel_out_s += dt
+            self._vel_in_s = 0.0
+            if self._vel_out_s >= hold_s:
+                self._vel_reached = False
 
     # ------------------------------------------------------------------ signal generator
     def _scope_allowed(self) -> bool:
@@ -417,6 +457,7 @@ class Cia402Drive:
     def advance(self, n_steps: int) -> None:
         """Simulate ``n_steps`` servo cycles (> 0), then supervise (faults, ends of moves)."""
         axis, gen = self.axis, self._gen
+        pos0_mm, t0_s = axis.act_pos_mm, axis.t_s
         done = 0
         if self.scope.running:
             done = self._advance_scope(n_steps)
@@ -429,6 +470,7 @@ class Cia402Drive:
                 done += 1
         if done < n_steps:
             axis.run_steps(n_steps - done)
+        self._velocity_window(pos0_mm, t0_s)
         self._supervise()
 
     def _supervise(self) -> None:
@@ -547,8 +589,7 @@ class Cia402Drive:
             if self._pp_ack:
                 sw |= SW_SETPOINT_ACK
         elif mode in _VELOCITY_MODES:
-            target = 0.0 if self.halted else od.get(0x60FF) / 1000.0
-            if abs(axis.act_vel_mm_s - target) < PV_WINDOW_MM_S:
+            if self._vel_reached:
                 sw |= SW_TARGET_REACHED
             if mode == MODE_CSV:
                 sw |= SW_SETPOINT_ACK

@@ -480,8 +480,9 @@ class DriveEmulator:
                     self._on_heartbeat_lost(node)
                 if self._nmt.pdo_allowed:
                     self._after_frame()
-                    for cobid, payload in self._pdo.on_time(now):
+                    for cobid, payload in self._pdo.on_time(time.monotonic()):
                         self._send(cobid, payload)
+                        self._pdo.sent(cobid, time.monotonic())   # inhibit from the bus
                 self._drive.check_wall_time(now)
         except Exception as exc:          # the wall tasks must never stop the loop
             self._caught(exc)

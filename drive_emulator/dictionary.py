@@ -60,6 +60,8 @@ LOAD_SIGNATURE = 0x64616F6C     # "load"
 # 0x6007 (CiA 402): 1 = fault, so an axis whose master went away or stopped the node stops and
 # says why in 0x603F; it is also what the drive did on heartbeat loss before 0x6007 existed
 ABORT_CONNECTION_DEFAULT = 1
+# 0x606E: one default SYNC cycle; a shorter time lets single noisy samples decide
+VELOCITY_WINDOW_TIME_MS = 10
 DEFAULT_LEAD_MM = 20.0          # screw lead of the default plant (0x6092 factory value)
 TRACE_RATE_DEFAULT_HZ = 2000
 
@@ -184,6 +186,12 @@ def _cia402(od: ObjectDictionary) -> None:
                 pdo=True))
     od.add(_var(0x606C, "Velocity actual value", I32, RO, 0, unit="mm/s", scale=0.001,
                 pdo=True))
+    od.add(_var(0x606D, "Velocity window", U16, RW, 10000, unit="mm/s", scale=0.001,
+                description="um/s; PV/CSV target reached when |mean velocity - target| <= "
+                            "this for 0x606E"))
+    od.add(_var(0x606E, "Velocity window time", U16, RW, VELOCITY_WINDOW_TIME_MS, unit="ms",
+                description="target reached is set after this long in the window and cleared "
+                            "after this long out of it"))
     od.add(_var(0x6071, "Target torque", I16, RW, 0, unit="%", scale=0.1, pdo=True,
                 description="per mille of rated torque (1.27 N m)"))
     od.add(_var(0x6072, "Max torque", U16, RW, MAX_TORQUE_SPEC.default_raw,

@@ -293,7 +293,8 @@ class PdoScheduler:
     - ``on_sync(counter)``: applies the buffered synchronous RPDOs (types 0-240), then
       returns the synchronous TPDOs due: type 0 after :meth:`trigger`, type n every n-th SYNC.
     - ``on_time(now_s)``: event-driven TPDOs (254/255) due by the event timer or a trigger,
-      never closer than the inhibit time; each starts with one transmission.
+      never closer than the inhibit time; each starts with one transmission. Call
+      ``sent(cobid, t_s)`` once a frame is on the bus: the inhibit time counts from then.
     - ``on_rpdo(can_id, data)``: True when a valid RPDO has this COB-ID; events (254/255)
       are applied at once, synchronous ones at the next SYNC. Failures are kept in
       ``errors`` (newest last, at most 32) for the device to report as EMCY; the RPDOs whose
@@ -397,6 +398,16 @@ class PdoScheduler:
             if frame is not None:
                 out.append(frame)
         return out
+
+    def sent(self, cobid: int, t_s: float) -> None:
+        """The event-driven TPDO with ``cobid`` reached the bus at ``t_s`` (after the send
+        returned): the inhibit time counts from here, not from the decision in
+        :meth:`on_time`, so a frame that left late does not bring the next one closer."""
+        for n, tx in self._tx.items():
+            own, tt = self._comm("tpdo", n)
+            if (own & 0x7FF) == (cobid & 0x7FF) and tt > TransmissionType.SYNC_MAX \
+                    and tx.last_sent_s is not None:
+                tx.last_sent_s = max(tx.last_sent_s, t_s)
 
     def on_rpdo(self, can_id: int, data: bytes) -> bool:
         for n in range(1, self.n_rpdo + 1):

@@ -243,3 +243,70 @@ def test_abort_connection_quick_stop_on_heartbeat_loss_reports_and_resets_the_er
     network.send_message(0x700 + master, b"\x05")         # the master is back
     reset = node.emcy.wait(0x0000, timeout=3.0)
     assert reset is not None and reset.register == node.sdo[0x1001].raw == 0
+
+
+# --- item 12: PV target reached (0x606D/0x606E) and the TPDO inhibit time --------------------
+TARGET_REACHED = 1 << 10
+
+
+def enabled_in_pv(node, network, target_um_s: int) -> None:
+    node.sdo[0x6060].raw = 3
+    for word in (0x06, 0x07, 0x0F):
+        node.sdo[0x6040].raw = word
+    node.sdo[0x60FF].raw = target_um_s
+
+
+def test_pv_target_reached_is_steady_at_a_steady_velocity(rig):
+    emulator, node, network = rig()
+    assert node.sdo[0x606D].raw == 10_000                 # velocity window, um/s
+    assert node.sdo[0x606E].raw > 0                       # velocity window time, ms
+    enabled_in_pv(node, network, 100_000)                 # 100 mm/s
+    syncs(node, network, 100)                             # 1 s: ramped up (0x6083 2 m/s^2)
+    bits = []
+    for _ in range(200):                                  # 2 s, one look per 10 ms cycle
+        syncs(node, network, 1)
+        bits.append(bool(node.sdo[0x6041].raw & TARGET_REACHED))
+    assert all(bits), f"{bits.count(False)} of 200 cycles not reached"
+    node.sdo[0x60FF].raw = 200_000                        # a new target: not reached at once
+    assert not node.sdo[0x6041].raw & TARGET_REACHED
+    syncs(node, network, 100)
+    assert node.sdo[0x6041].raw & TARGET_REACHED
+
+
+def test_pv_target_reached_waits_for_the_window_time(rig):
+    emulator, node, network = rig()
+    node.sdo[0x606E].raw = 100                            # ms
+    enabled_in_pv(node, network, 0)                       # at rest, at the target
+    syncs(node, network, 9)                               # 90 ms in the window
+    assert not node.sdo[0x6041].raw & TARGET_REACHED
+    syncs(node, network, 2)                               # 110 ms
+    assert node.sdo[0x6041].raw & TARGET_REACHED
+
+
+def test_tpdo_inhibit_time_holds_when_a_send_is_late(rig):
+    """TPDO1 (event driven, inhibit 0x1800:3 = 100 x 100 us) while its events come every
+    millisecond; some frames reach the bus 4 ms after the drive decided to send them (a busy
+    machine). No two frames may be closer than 10 ms on the bus."""
+    emulator, node, network = rig()
+    assert node.sdo[0x1800][3].raw == 100
+    stamps = []
+    network.subscribe(0x180 + NODE, lambda cob_id, data, t: stamps.append(t))
+    real_send, count = emulator.bus.send, itertools.count()
+
+    def late_send(msg, timeout=None):
+        if msg.arbitration_id == 0x180 + NODE and next(count) % 2 == 0:
+            time.sleep(0.004)
+        real_send(msg, timeout)
+    emulator.bus.send = late_send
+    node.nmt.state = "OPERATIONAL"
+    for word in (0x06, 0x07, 0x0F):
+        node.sdo[0x6040].raw = word
+    end = time.monotonic() + 0.5
+    mode = 3
+    while time.monotonic() < end:                         # mode display changes: events
+        mode = 9 if mode == 3 else 3
+        node.sdo[0x6060].raw = mode
+    time.sleep(0.05)
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    assert len(gaps) >= 10
+    assert min(gaps) >= 0.010, f"min gap {min(gaps) * 1000:.2f} ms"
