@@ -540,8 +540,8 @@ class Cia402Drive:
         if option == 1:
             self.fault(code, register, manufacturer, wall_limit)
             return True
-        if option == 2 and self.state in _VOLTAGE_STATES and self.state not in (
-                State.FAULT_REACTION_ACTIVE,):
+        if option == 2 and self.state in _VOLTAGE_STATES \
+                and self.state is not State.FAULT_REACTION_ACTIVE:
             self._disable()
             self.state = State.SWITCH_ON_DISABLED          # transitions 7, 9, 10 or 12
         elif option == 3 and self.state is State.OPERATION_ENABLED:

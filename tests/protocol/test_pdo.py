@@ -189,6 +189,17 @@ def test_scheduler_event_timer_and_inhibit_time(od):
     assert sched.on_time(0.221) != []
 
 
+def test_scheduler_inhibit_time_counts_from_when_the_frame_was_sent(od):
+    set_default_mapping(od, "tpdo", 1, [(0x6041, 0, 16)], trans_type=255,
+                        inhibit_100us=100)   # 10 ms inhibit
+    sched = PdoScheduler(od)
+    [(cobid, _)] = sched.on_time(0.0)
+    sched.sent(cobid, 0.004)                    # it reached the bus 4 ms after the decision
+    sched.trigger(1)
+    assert sched.on_time(0.010) == []           # 6 ms after it was on the bus
+    assert sched.on_time(0.014) != []
+
+
 def test_scheduler_ignores_invalid_and_sync_tpdos_in_on_time(od):
     set_default_mapping(od, "tpdo", 1, [(0x6041, 0, 16)], trans_type=255, enabled=False)
     set_default_mapping(od, "tpdo", 2, [(0x6041, 0, 16)], trans_type=1)
