@@ -21,7 +21,8 @@ an SDO request is answered after the SYNCs were simulated.
 Timing modes (``timing``):
 
 ========  ===================================================================================
-sync      each SYNC advances simulated time by 0x1006 (us); nothing moves between SYNCs.
+sync      each SYNC advances simulated time by 0x1006 (us; while 0x1006 is 0, "no SYNC
+          period" in CiA 301, by the last non-zero value); nothing moves between SYNCs.
           The same seed and the same frames give bit-identical logs.
 realtime  simulated time is paced to the wall clock (steps are run in small batches).
 free      as fast as possible (benchmarks, long simulated runs).
@@ -150,6 +151,7 @@ class DriveEmulator:
                               LOG_CAPACITY_RECORDS)
         self.axis.set_log_period(log_period_ms)
         self._servo_period_us = 1e6 / self.axis.servo_rate_hz
+        self._sync_period_us = od.get(0x1006)      # simulated per SYNC (0x1006 = 0 keeps it)
         od.set(0x6502, self.axis.supported_drive_modes)
         od.set((FEED_INDEX, 1), int(round(self.plant.bus_lead_mm * 1000.0)))
         od.set((LOG_INDEX, LogSub.PERIOD_MS), log_period_ms)
@@ -164,6 +166,7 @@ class DriveEmulator:
         self._pdo = PdoScheduler(od)
         self._hb = HeartbeatProducer(od.get(0x1017))
         self._hb_consumer = HeartbeatConsumer()
+        self._lost_nodes: set[int] = set()          # heartbeats lost without a fault (0x6007)
         self._frame_time: float | None = None       # arrival of the frame in hand (monotonic)
         self._epoch_minus_mono = time.time() - time.monotonic()   # python-can stamps: epoch
         self._emcy_id = emcy_cobid(self.node_id)
@@ -252,8 +255,9 @@ class DriveEmulator:
 
     @property
     def cycle_steps(self) -> int:
-        """Servo steps simulated per SYNC in sync timing (0x1006 / servo period)."""
-        return int(round(self.dictionary.get(0x1006) / self._servo_period_us))
+        """Servo steps simulated per SYNC in sync timing (0x1006 / servo period; while 0x1006
+        is 0, the last non-zero period)."""
+        return int(round(self._sync_period_us / self._servo_period_us))
 
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
@@ -374,6 +378,12 @@ class DriveEmulator:
         new = self._nmt.handle(data)
         if new is None:
             return
+        if new is NmtState.STOPPED and before is not NmtState.STOPPED:
+            # 0x6007 (CiA 402); no EMCY can go out in STOPPED, 0x603F/0x1001 say why. In sync
+            # timing no SYNC is taken in STOPPED, so a fault reaction ends on the wall clock.
+            self._drive.abort_connection(EmcyCode.COMMUNICATION,
+                                         ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
+                                         wall_limit=self.timing == "sync")
         if self._nmt.bootup_pending:
             if self._nmt.reset is NmtCommand.RESET_NODE:
                 self._reset_node()
@@ -389,6 +399,9 @@ class DriveEmulator:
             return
         state = parse_heartbeat(data)
         self._hb_consumer.on_heartbeat(node, self._bus_now(), state)
+        if node in self._lost_nodes:
+            self._lost_nodes.discard(node)
+            self._comm_error_gone()
 
     def _on_sync(self, data: bytes) -> None:
         counter = parse_sync(data)
@@ -401,12 +414,37 @@ class DriveEmulator:
         if self.timing == "sync":
             self._advance(self.cycle_steps)
 
+    def _on_heartbeat_lost(self, node: int) -> None:
+        """0x6007's reaction; but for a fault (option 1, whose EMCY the fault sends) the loss
+        is a communication error: EMCY 0x8130 now, EMCY 0x0000 when the node is heard again."""
+        register = ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION
+        if self._drive.abort_connection(EmcyCode.HEARTBEAT_ERROR, register, bytes([node]),
+                                        wall_limit=self.timing == "sync"):
+            return
+        self._lost_nodes.add(node)
+        self._drive.comm_register = register
+        self._send_emcy(EmcyCode.HEARTBEAT_ERROR, self._drive.show_error_register(),
+                        bytes([node]))
+
+    def _comm_error_gone(self) -> None:
+        """EMCY 0x0000 once no communication error is left (CiA 301 error reset)."""
+        drive = self._drive
+        if drive.comm_register and not self._pdo.length_faults and not self._lost_nodes:
+            drive.comm_register = 0
+            self._send_emcy(EmcyCode.NO_ERROR, drive.show_error_register())
+
     def _report_pdo_errors(self) -> None:
+        """EMCY for each PDO error, with 0x1001 as it now is; once no RPDO has a length error
+        any more (a frame of the right length came), EMCY 0x0000 with what 0x1001 then holds
+        (CiA 301: the error reset)."""
+        drive = self._drive
         while self._pdo.errors:
             exc = self._pdo.errors.pop(0)
             code = getattr(exc, "emcy_code", None)
             if code:
-                self._send_emcy(int(code), ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)
+                drive.comm_register = ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION
+                self._send_emcy(int(code), drive.show_error_register())
+        self._comm_error_gone()
 
     def _boot(self) -> None:
         with self._lock:
@@ -439,14 +477,12 @@ class DriveEmulator:
                 if self._hb.tick(now) and self._nmt.state is not NmtState.BOOTUP:
                     self._send(self._hb_id, build_heartbeat(self._nmt.state))
                 for node in self._hb_consumer.check(self._bus_now()):
-                    self._drive.fault(EmcyCode.HEARTBEAT_ERROR,
-                                      ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION,
-                                      manufacturer=bytes([node]),
-                                      wall_limit=self.timing == "sync")
+                    self._on_heartbeat_lost(node)
                 if self._nmt.pdo_allowed:
                     self._after_frame()
-                    for cobid, payload in self._pdo.on_time(now):
+                    for cobid, payload in self._pdo.on_time(time.monotonic()):
                         self._send(cobid, payload)
+                        self._pdo.sent(cobid, time.monotonic())   # inhibit from the bus
                 self._drive.check_wall_time(now)
         except Exception as exc:          # the wall tasks must never stop the loop
             self._caught(exc)
@@ -465,11 +501,18 @@ class DriveEmulator:
 
     # ------------------------------------------------------------------ communication objects
     def _on_cycle_period(self, value: int) -> None:
+        """0x1006: a multiple of the servo period, or 0 (CiA 301: no SYNC period). With 0 a
+        SYNC in sync timing still advances the last non-zero period: the drive's servo clock
+        does not stop because the master stopped declaring its cycle, and an axis frozen
+        between SYNCs would look like a dead drive."""
+        if value == 0:
+            return
         steps = value / self._servo_period_us
-        if value <= 0 or abs(steps - round(steps)) > 1e-9:
+        if value < 0 or abs(steps - round(steps)) > 1e-9:
             raise SdoAbortError(SdoAbortCode.VALUE_RANGE, 0x1006, 0,
-                                f"must be a positive multiple of the servo period "
+                                f"must be 0 or a positive multiple of the servo period "
                                 f"({self._servo_period_us:g} us)")
+        self._sync_period_us = value
 
     def _on_consumer_entry(self, sub: int, value: int) -> None:
         entries = [self.dictionary.get((0x1016, s)) for s in range(1, 5)]
@@ -488,6 +531,11 @@ class DriveEmulator:
 
     def _reset_communication(self) -> None:
         self._restore(0x1000, 0x1FFF)
+        self._pdo.length_faults.clear()
+        self._lost_nodes.clear()
+        self._drive.comm_register = 0
+        self._drive.show_error_register()
+        self._sync_period_us = self.dictionary.get(0x1006)
         self._pdo.reset()
         self._hb.set_period(self.dictionary.get(0x1017))
         self._hb_consumer.configure([])
