@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     "bench",
     "identify",
     "optimize",
+    "plants",
     "validate",
     "vcan_up",
 )
