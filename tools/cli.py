@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     "bench",
     "identify",
     "optimize",
+    "optimum",
     "plants",
     "validate",
     "vcan_up",

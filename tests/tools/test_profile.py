@@ -4,14 +4,15 @@ from pathlib import Path
 
 import pytest
 
-from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile, ProfileError
+from tools.profiles.profile import LOGICAL_PARAMS, OPTIONAL_PARAMS, DriveProfile, ProfileError
 
 DEFAULT = Path(__file__).resolve().parents[2] / "tools" / "profiles" / "emulated_drive.toml"
 
 
 def test_default_profile_maps_every_logical_parameter_to_panasonic_numbering():
     p = DriveProfile.default()
-    assert set(p.params) == set(LOGICAL_PARAMS)
+    assert set(p.params) == set(LOGICAL_PARAMS + OPTIONAL_PARAMS)
+    assert p.params["vel_ff_pct"].index == 0x3110 and p.params["vel_ff_pct"].to_raw(30.0) == 300
     assert p.params["spd_gain1"].index == 0x3101 and p.params["spd_gain1"].scale == 0.1
     assert p.params["trq_filt1"].to_raw(0.5) == 50
     assert p.params["pos_gain1"].to_eng(500) == pytest.approx(50.0)

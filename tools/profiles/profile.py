@@ -28,6 +28,11 @@ LOGICAL_PARAMS = (
     "pos_cmd_filter",
     "stiffness",
 )
+# Parameters a profile may map but the tuning session does not snapshot or write: the offline
+# search (`servotune optimum`) varies them where a profile maps them.
+OPTIONAL_PARAMS = (
+    "vel_ff_pct",       # velocity feed-forward gain [%] (0x3110 on the emulated drive)
+)
 
 _TYPES = {
     "UNSIGNED8": (0, 0xFF),
@@ -122,8 +127,10 @@ class DriveProfile:
         if not isinstance(raw_params, dict):
             raise ProfileError(f"{origin}: missing table [params]")
         params: dict[str, ParamMap] = {}
-        for name in LOGICAL_PARAMS:
+        for name in LOGICAL_PARAMS + OPTIONAL_PARAMS:
             if name not in raw_params:
+                if name in OPTIONAL_PARAMS:
+                    continue
                 raise ProfileError(f"{origin}: missing parameter params.{name}")
             entry = raw_params[name]
             where = f"params.{name}"
@@ -139,11 +146,11 @@ class DriveProfile:
             if not (0 <= index <= 0xFFFF and 0 <= sub <= 0xFF):
                 raise ProfileError(f"{origin}: {where} index/subindex out of range")
             params[name] = ParamMap(name, index, sub, scale, type_name, str(entry.get("unit", "")))
-        unknown = set(raw_params) - set(LOGICAL_PARAMS)
+        unknown = set(raw_params) - set(LOGICAL_PARAMS) - set(OPTIONAL_PARAMS)
         if unknown:
             raise ProfileError(
                 f"{origin}: unknown parameter params.{sorted(unknown)[0]} "
-                f"(known: {', '.join(LOGICAL_PARAMS)})")
+                f"(known: {', '.join(LOGICAL_PARAMS + OPTIONAL_PARAMS)})")
         staging = {k: need(data.get("staging", {}), k, "staging") for k in (
             "index", "stage_subindex", "commit_subindex", "discard_subindex", "counter_subindex")}
         log = {k: need(data.get("log", {}), k, "log") for k in (

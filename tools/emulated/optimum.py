@@ -1,0 +1,385 @@
+"""The best parameter set for a plant, by search on the emulated axis (`servotune optimum`).
+
+A limit to measure the tuner against (issue 13, item 7), and offline tuning on a plant model.
+The search runs over the parameter space the tuner uses:
+
+- stiffness level R (the stiffness table's rows: position gain, velocity gain, integral time,
+  torque filter of that level);
+- inertia ratio setting [%] (it scales the drive's velocity-loop gain, Kv = 2 pi f J_m (1 + ratio));
+- position-gain scale s: pos_gain1 = s x the table's position gain at R, the velocity gain
+  unchanged (0.5-5);
+- velocity feed-forward [%] (0x3110, the profile's optional ``vel_ff_pct``);
+- gain set 2 follows set 1 as the tuner's eqs. 10-12 do: the factory set's set-2/set-1 ratios
+  of position and velocity gain, SpdInt2 = spd_int2_ratio x SpdInt1, TrqFilt2 = TrqFilt1.
+
+A notch is not searched yet: only what a drive can measure may place it (a fast look at the servo
+rate), and that capability is not in this build; every set runs with the drive's notch off.
+
+**Scoring** (``score_set``). Each set is written to a fresh emulated drive (SimLink: the same
+physics, parameter resolution, range checks and supervision as the device) before the test-run
+program starts, as the session's first window starts; after ``settle_s`` of drive time (records
+discarded) the next ``window_s`` of 100 ms records give MAE_vel and MAE_pos by the session's own
+``summarize`` (firmware_py.metrics, the profile's tuner configuration). A set whose drive faults
+(following error, over-speed) is infeasible. Every set of one search runs with the same noise
+seed (common random numbers), so two sets differ by their parameters, not by their noise draw.
+
+**Objective** (lower is better): J = sqrt((MAE_vel / MAE_vel,f) x (MAE_pos / MAE_pos,f)), the
+geometric mean of both errors normalised by the factory set's (J = 1: as good as the factory;
+when the factory set faults, J = sqrt(MAE_vel x MAE_pos) in mm/s x mm, which ranks the same).
+
+**Search** (deterministic for a plant, program and seed; at most ``budget`` sets scored):
+1. the factory set;
+2. a screen of the inertia setting at the factory level (0-4500 %, 8 values), and, if every one
+   of them faults, at level 3;
+3. pattern search from the best so far: each dimension in turn (level, inertia, position scale,
+   feed-forward) tries one step up and down on its grid and keeps going while it improves; when
+   a whole round improves nothing the steps halve; it ends when steps of one improve nothing or
+   the budget is spent.
+Then the best set and the factory set are measured again on a report window of ``report_s``
+(100 s: the session's 1000-record window); those are the figures reported. A best set that
+faults on the longer window is replaced by the next best that does not.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from drive_emulator.plant import Plant
+from firmware_py.config import TunerConfig
+from tools.emulated.simlink import SimLink
+from tools.links.base import FAULT_STATES, state_name
+from tools.logs.table import records_to_columns
+from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+from tools.session.loop import SessionOptions, summarize, tuner_config
+from tools.stiffness import default_table
+
+# The grids of the search (indices move along them).
+INERTIA_GRID_PCT = (0.0, 10.0, 25.0, 50.0, 75.0, 100.0, 150.0, 200.0, 300.0, 450.0, 650.0,
+                    1000.0, 1500.0, 2200.0, 3200.0, 4500.0, 6500.0)
+POS_SCALES = (0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.0)
+VFF_GRID_PCT = (0.0, 30.0, 50.0, 70.0, 85.0, 100.0)
+SCREEN_INERTIA_PCT = (0.0, 50.0, 100.0, 200.0, 450.0, 1000.0, 2200.0, 4500.0)
+FALLBACK_LEVEL = 3
+DIMENSIONS = ("level", "inertia", "pos_scale", "vff")
+
+DEFAULT_BUDGET = 40
+DEFAULT_WINDOW_S = 26.0      # one forward stroke of the constant program (10 m at 400 mm/s) + dwell
+DEFAULT_SETTLE_S = 1.0
+DEFAULT_REPORT_S = 100.0     # the session's window: 1000 records of 100 ms
+ADVANCE_CHUNK_S = 1.0        # fault checks this often while a set runs
+
+
+class OptimumError(ValueError):
+    """A search that cannot run (bad program, budget, window); the message says what."""
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """One point of the search space (engineering units)."""
+
+    level: int
+    inertia_pct: float
+    pos_scale: float
+    vff_pct: float
+
+    def label(self) -> str:
+        return (f"R {self.level}, inertia {self.inertia_pct:g} %, pos x{self.pos_scale:g}, "
+                f"vff {self.vff_pct:g} %")
+
+
+@dataclass(slots=True)
+class Scored:
+    """A scored set: its parameters, both errors and whether the drive faulted."""
+
+    params: dict[str, float]
+    mae_vel: float
+    mae_pos: float
+    fault: bool
+    drive_s: float
+    candidate: Candidate | None = None
+
+    def as_json(self) -> dict:
+        return {"params": dict(self.params), "mae_vel": _num(self.mae_vel),
+                "mae_pos": _num(self.mae_pos), "fault": bool(self.fault)}
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+@dataclass
+class Space:
+    """The grids searched; the defaults are the module's grids, the levels the table's rows."""
+
+    levels: tuple[int, ...] = ()
+    inertia_pct: tuple[float, ...] = INERTIA_GRID_PCT
+    pos_scales: tuple[float, ...] = POS_SCALES
+    vff_pct: tuple[float, ...] = VFF_GRID_PCT
+
+    def grids(self) -> tuple[tuple, ...]:
+        return (self.levels, self.inertia_pct, self.pos_scales, self.vff_pct)
+
+
+@dataclass
+class Scorer:
+    """Scores parameter sets on one plant with one program, window and noise seed."""
+
+    plant: Plant
+    program: str = "constant"
+    window_s: float = DEFAULT_WINDOW_S
+    settle_s: float = DEFAULT_SETTLE_S
+    seed: int | None = None
+    profile: DriveProfile = field(default_factory=DriveProfile.default)
+    drive_s: float = 0.0          # drive time simulated so far [s]
+
+    def __post_init__(self) -> None:
+        if self.program not in self.profile.test_run.get("programs", {}):
+            known = ", ".join(self.profile.test_run.get("programs", {}))
+            raise OptimumError(f"unknown test-run program {self.program!r} (known: {known})")
+        if not (self.window_s >= 1.0 and self.settle_s >= 0.0):
+            raise OptimumError(f"window must be >= 1 s and settle >= 0 s (got "
+                               f"{self.window_s:g} s, {self.settle_s:g} s)")
+        self.table = default_table()
+        records = int(round(self.window_s * 10))
+        self.config: TunerConfig = tuner_config(self.profile, SessionOptions(window=records))
+        self.factory = self._factory_params()
+
+    # -- parameter sets ---------------------------------------------------------------------
+    def _factory_params(self) -> dict[str, float]:
+        link = SimLink(self.plant, seed=self.seed, profile=self.profile)
+        try:
+            return {name: pm.to_eng(link.read_raw(pm)) for name, pm in self.profile.params.items()}
+        finally:
+            link.close()
+
+    def params_of(self, c: Candidate) -> dict[str, float]:
+        """The complete engineering set of candidate ``c`` (see the module docstring)."""
+        pg, sg, si, tf = self.table.lookup(c.level)
+        f = self.factory
+        pg1 = pg * c.pos_scale
+        out = {
+            "inertia_ratio_pct": float(c.inertia_pct),
+            "pos_gain1": pg1,
+            "spd_gain1": sg,
+            "spd_int1": si,
+            "trq_filt1": tf,
+            "pos_gain2": pg1 * f["pos_gain2"] / f["pos_gain1"],
+            "spd_gain2": sg * f["spd_gain2"] / f["spd_gain1"],
+            "spd_int2": self.config.spd_int2_ratio * si,
+            "trq_filt2": tf,
+            "pos_cmd_filter": 0.0,
+            "stiffness": int(c.level),
+        }
+        if "vel_ff_pct" in self.profile.params:
+            out["vel_ff_pct"] = float(c.vff_pct)
+        return out
+
+    def raw_of(self, params: dict[str, float]) -> dict[int, int]:
+        """{object index: raw value} of an engineering set (the drive's resolution)."""
+        return {self.profile.params[n].index: self.profile.params[n].to_raw(v)
+                for n, v in params.items()}
+
+    def rounded(self, params: dict[str, float]) -> dict[str, float]:
+        """The set as the drive holds it (raw steps), engineering units, in report order."""
+        out = {}
+        for name in LOGICAL_PARAMS + tuple(n for n in params if n not in LOGICAL_PARAMS):
+            pm = self.profile.params[name]
+            v = pm.to_eng(pm.to_raw(params[name]))
+            out[name] = int(v) if name == "stiffness" else round(v, 6)
+        return out
+
+    # -- one run -----------------------------------------------------------------------------
+    def score(self, params: dict[str, float], window_s: float | None = None,
+              candidate: Candidate | None = None) -> Scored:
+        """Run the set from a fresh start of the program; MAE_vel, MAE_pos of the window."""
+        window_s = self.window_s if window_s is None else float(window_s)
+        link = SimLink(self.plant, seed=self.seed, profile=self.profile,
+                       params_raw=self.raw_of(params))
+        t_end = self.settle_s + window_s
+        fault = False
+        try:
+            link.start_program(self.program)
+            link.enable()
+            t = 0.0
+            while t < t_end - 1e-9:
+                step = min(ADVANCE_CHUNK_S, t_end - t)
+                link.advance(step)
+                t += step
+                if state_name(link.statusword()) in FAULT_STATES:
+                    fault = True
+                    break
+            drive_s = link.axis.t_s
+            if not fault:
+                oldest, newest = link.log_bounds()
+                recs = link.read_log(max(0, oldest), newest - max(0, oldest) + 1)
+        finally:
+            link.close()
+        self.drive_s += drive_s
+        rounded = self.rounded(params)
+        if fault:
+            return Scored(rounded, math.inf, math.inf, True, drive_s, candidate)
+        first = int(round(self.settle_s * 10))      # 100 ms records: record k ends at (k+1)/10 s
+        recs = recs[(recs["seq"] >= first)]
+        n = int(round(window_s * 10))
+        cols = records_to_columns(recs[:n])
+        s = summarize(cols, self.config)
+        mae_vel, mae_pos = s["mae_vel"], s["mae_pos"]
+        if not (math.isfinite(mae_vel) and math.isfinite(mae_pos)):
+            return Scored(rounded, math.inf, math.inf, True, drive_s, candidate)
+        return Scored(rounded, float(mae_vel), float(mae_pos), False, drive_s, candidate)
+
+
+def objective(s: Scored, ref: Scored | None) -> float:
+    """J of the module docstring (inf for a fault)."""
+    if s.fault:
+        return math.inf
+    if ref is not None and not ref.fault and ref.mae_vel > 0 and ref.mae_pos > 0:
+        return math.sqrt((s.mae_vel / ref.mae_vel) * (s.mae_pos / ref.mae_pos))
+    return math.sqrt(s.mae_vel * s.mae_pos)
+
+
+@dataclass
+class OptimumResult:
+    best: Scored
+    factory: Scored
+    best_objective: float
+    sets_scored: int
+    seconds: float
+    drive_s: float
+    budget: int
+    history: list[tuple[Candidate, float]]
+
+    def as_json(self) -> dict:
+        return {"best": self.best.as_json(), "factory": self.factory.as_json(),
+                "best_candidate": None if self.best.candidate is None else {
+                    "stiffness": self.best.candidate.level,
+                    "inertia_ratio_pct": self.best.candidate.inertia_pct,
+                    "pos_gain_scale": self.best.candidate.pos_scale,
+                    "vel_ff_pct": self.best.candidate.vff_pct},
+                "objective": _num(self.best_objective),
+                "sets_scored": self.sets_scored, "budget": self.budget,
+                "seconds": round(self.seconds, 3), "drive_time_s": round(self.drive_s, 1)}
+
+
+def _nearest(grid: tuple, value: float) -> int:
+    return int(np.argmin([abs(float(g) - float(value)) for g in grid]))
+
+
+def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUDGET,
+           window_s: float = DEFAULT_WINDOW_S, settle_s: float = DEFAULT_SETTLE_S,
+           report_s: float = DEFAULT_REPORT_S, seed: int | None = None,
+           profile: DriveProfile | None = None, space: Space | None = None,
+           progress: Callable[[str], None] | None = None) -> OptimumResult:
+    """The best set for ``plant`` within ``budget`` scored sets (see the module docstring).
+
+    ``seed``: the axis' noise seed (None: the plant's own ``[disturbance] seed``);
+    ``report_s``: the window the best and factory sets are measured on at the end (0: the
+    search window's figures are reported).
+    """
+    t0 = time.monotonic()
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 2:
+        raise OptimumError(f"budget must be an integer >= 2 sets (got {budget!r})")
+    scorer = Scorer(plant, program=program, window_s=window_s, settle_s=settle_s, seed=seed,
+                    profile=profile or DriveProfile.default())
+    space = space or Space()
+    if not space.levels:
+        space.levels = tuple(int(v) for v in scorer.table.levels)
+    grids = space.grids()
+    say = progress or (lambda line: None)
+    cache: dict[tuple[int, ...], float] = {}
+    scored: dict[tuple[int, ...], Scored] = {}
+    history: list[tuple[Candidate, float]] = []
+
+    factory = scorer.score(scorer.factory)
+    ref = factory if not factory.fault else None
+    count = 1
+    say(f"optimum: 1/{budget} sets, factory set " + (
+        "faults" if factory.fault else
+        f"MAE_vel {factory.mae_vel:.2f} mm/s, MAE_pos {factory.mae_pos:.2f} mm"))
+    best_key: tuple[int, ...] | None = None
+
+    def cand(key: tuple[int, ...]) -> Candidate:
+        return Candidate(int(grids[0][key[0]]), float(grids[1][key[1]]),
+                         float(grids[2][key[2]]), float(grids[3][key[3]]))
+
+    def evaluate(key: tuple[int, ...]) -> float:
+        nonlocal count, best_key
+        if key in cache:
+            return cache[key]
+        if count >= budget:
+            return math.inf
+        c = cand(key)
+        s = scorer.score(scorer.params_of(c), candidate=c)
+        j = objective(s, ref)
+        count += 1
+        cache[key], scored[key] = j, s
+        history.append((c, j))
+        if best_key is None or j < cache[best_key]:
+            best_key = key
+        b = scored[best_key]
+        say(f"optimum: {count}/{budget} sets, best J {cache[best_key]:.3f} (MAE_vel "
+            f"{b.mae_vel:.2f} mm/s, MAE_pos {b.mae_pos:.2f} mm; {cand(best_key).label()})"
+            if math.isfinite(cache[best_key]) else
+            f"optimum: {count}/{budget} sets, every set so far faulted")
+        return j
+
+    # 2. the inertia screen at the factory level (the fallback level when all fault)
+    f_level = _nearest(grids[0], scorer.factory["stiffness"])
+    f_pos = _nearest(grids[2], scorer.factory["pos_gain1"] / scorer.table.lookup(
+        scorer.factory["stiffness"])[0])
+    f_vff = _nearest(grids[3], scorer.factory.get("vel_ff_pct", 0.0))
+    for level in (f_level, _nearest(grids[0], FALLBACK_LEVEL)):
+        for inertia in SCREEN_INERTIA_PCT:
+            evaluate((level, _nearest(grids[1], inertia), f_pos, f_vff))
+        if best_key is not None and math.isfinite(cache[best_key]):
+            break
+    # 3. pattern search from the best so far
+    if best_key is not None and math.isfinite(cache[best_key]):
+        steps = [max(1, len(g) // 4) for g in grids]
+        while count < budget:
+            improved = False
+            for d in range(len(grids)):
+                for direction in (1, -1):
+                    while count < budget:
+                        key = list(best_key)
+                        key[d] += direction * steps[d]
+                        if not 0 <= key[d] < len(grids[d]):
+                            break
+                        before = cache[best_key]
+                        if evaluate(tuple(key)) < before:
+                            improved = True
+                            continue        # keep going in this direction
+                        break
+            if not improved:
+                if all(s == 1 for s in steps):
+                    break
+                steps = [max(1, s // 2) for s in steps]
+
+    # the report: best (the next best if it faults on the longer window) and factory
+    ranked = sorted((k for k in cache if math.isfinite(cache[k])), key=lambda k: cache[k])
+    best: Scored | None = None
+    best_j = math.inf
+    if report_s > 0:
+        factory_r = scorer.score(scorer.factory, window_s=report_s)
+        for key in ranked[:3]:
+            c = cand(key)
+            s = scorer.score(scorer.params_of(c), window_s=report_s, candidate=c)
+            if not s.fault:
+                best, best_j = s, cache[key]
+                break
+    else:
+        factory_r = factory
+        if ranked:
+            best, best_j = scored[ranked[0]], cache[ranked[0]]
+    if best is None or (not factory_r.fault and factory_r.mae_vel * factory_r.mae_pos
+                        <= best.mae_vel * best.mae_pos):
+        # nothing beat the factory set (or every set faulted): the factory set is the best
+        best, best_j = factory_r, objective(factory, ref)
+    return OptimumResult(best=best, factory=factory_r, best_objective=best_j, sets_scored=count,
+                         seconds=time.monotonic() - t0, drive_s=scorer.drive_s, budget=budget,
+                         history=history)
