@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     "tune",
     "emulate",
     "export",
+    "evaluate",
     "eds",
     "bench",
     "identify",

@@ -63,10 +63,14 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
     emulator.start()
     try:
         options = options_from_args(args, name, SCENARIOS[name])
-        return run_canopen_session(
+        result = run_canopen_session(
             master_bus, 1, profile, options, out / name, interface_desc=f"virtual:{channel}",
             lockstep=True, trace_format=args.trace_format, quiet=args.quiet or args.json,
             true_inertia_ratio_pct=plant.load.inertia_ratio_pct)
+        # the drive time of the scenario [s], where the session does not report its own
+        result.setdefault("drive_time_s", round(float(emulator.sim_time_s), 1))
+        result.setdefault("inertia_estimate_pct", None)
+        return result
     finally:
         emulator.stop()
         master_bus.shutdown()

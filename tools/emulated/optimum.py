@@ -30,7 +30,7 @@ when the factory set faults, J = sqrt(MAE_vel x MAE_pos) in mm/s x mm, which ran
 **Search** (deterministic for a plant, program and seed; at most ``budget`` sets scored):
 1. the factory set;
 2. a screen of the inertia setting at the factory level (0-4500 %, 8 values), and, if every one
-   of them faults, at level 3;
+   of them faults, at level 3, then at level 1;
 3. pattern search from the best so far: each dimension in turn (level, inertia, position scale,
    feed-forward) tries one step up and down on its grid and keeps going while it improves; when
    a whole round improves nothing the steps halve; it ends when steps of one improve nothing or
@@ -64,7 +64,7 @@ INERTIA_GRID_PCT = (0.0, 10.0, 25.0, 50.0, 75.0, 100.0, 150.0, 200.0, 300.0, 450
 POS_SCALES = (0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.0)
 VFF_GRID_PCT = (0.0, 30.0, 50.0, 70.0, 85.0, 100.0)
 SCREEN_INERTIA_PCT = (0.0, 50.0, 100.0, 200.0, 450.0, 1000.0, 2200.0, 4500.0)
-FALLBACK_LEVEL = 3
+FALLBACK_LEVELS = (3, 1)
 DIMENSIONS = ("level", "inertia", "pos_scale", "vff")
 
 DEFAULT_BUDGET = 40
@@ -333,7 +333,8 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
     f_pos = _nearest(grids[2], scorer.factory["pos_gain1"] / scorer.table.lookup(
         scorer.factory["stiffness"])[0])
     f_vff = _nearest(grids[3], scorer.factory.get("vel_ff_pct", 0.0))
-    for level in (f_level, _nearest(grids[0], FALLBACK_LEVEL)):
+    for level in dict.fromkeys((f_level,) + tuple(_nearest(grids[0], v)
+                                                  for v in FALLBACK_LEVELS)):
         for inertia in SCREEN_INERTIA_PCT:
             evaluate((level, _nearest(grids[1], inertia), f_pos, f_vff))
         if best_key is not None and math.isfinite(cache[best_key]):
