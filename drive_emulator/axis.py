@@ -12,6 +12,7 @@ start of the cycle, so there is one cycle of computation delay as on a real driv
 4. position loop P (+ velocity feed-forward) -> velocity PI with
    Kv [N m s/rad] = 2 pi SpdGain J_motor (1 + inertia ratio setting / 100); integral time
    >= 1000 ms is integral off -> torque feed-forward -> torque command filter (first-order)
+   -> notch filters 1 and 2 (Pr2.01..2.06, drive_emulator.notch; skipped when off)
    -> limit to min(peak, 0x6072) -> current loop (first-order lag, exact);
 5. plant: exact discretisation of the two-mass spring-damper (drive_emulator.dynamics), friction,
    bumps, cogging and noise held over the step;
@@ -39,6 +40,7 @@ from protocol.vendor import TEST_RUN_MODE, supported_drive_modes
 
 from drive_emulator.dynamics import continuous_matrices, discretise
 from drive_emulator.log import LogBuffer
+from drive_emulator.notch import notch_coefficients, notch_steady_state
 from drive_emulator.params import INTEGRAL_OFF_MS, DriveParams, validate_params
 from drive_emulator.plant import Plant
 from drive_emulator.programs import StopProfile, TestRunConfig, make_program
@@ -190,6 +192,7 @@ class ServoAxis(AxisBase):
         self._v_ref = 0.0
         self._integ = 0.0
         self._tf = 0.0
+        self._tq_cmd = 0.0
         self._tm = 0.0
         self._tl_prev = 0.0
         self._t_dem = 0.0
@@ -318,6 +321,22 @@ class ServoAxis(AxisBase):
                          p.max_torque_pct / 100.0 * self._rated)
         self._gain_switching = bool(p.gain_switching)
         self._cmdtrq_per_acc = jset * r / self._rated * 100.0   # % per mm/s^2
+        self._set_notches(p)
+
+    def _set_notches(self, p: DriveParams) -> None:
+        """Coefficients of the two notches; a notch whose coefficients change starts from the
+        steady state of the torque it filters now (bumpless: no jump when switched on)."""
+        rate = self.servo_rate_hz
+        new = (notch_coefficients(p.notch1_hz, p.notch1_width, p.notch1_depth_pct, rate),
+               notch_coefficients(p.notch2_hz, p.notch2_width, p.notch2_depth_pct, rate))
+        old = getattr(self, "_notch", (None, None))
+        states = list(getattr(self, "_notch_state", ((0.0, 0.0), (0.0, 0.0))))
+        x = self._tf     # the first notch's input; the second's is the first's output
+        for i, c in enumerate(new):
+            if c is not None and c != old[i]:
+                states[i] = notch_steady_state(c, x)
+        self._notch = new
+        self._notch_state = tuple(states)
 
     # ------------------------------------------------------------------ public setters
     def set_enabled(self, on: bool) -> None:
@@ -413,6 +432,8 @@ class ServoAxis(AxisBase):
         self._vcmd = 0.0
         self._still_steps = 0
         self._limited = False
+        self._notch_state = ((0.0, 0.0), (0.0, 0.0))
+        self._tq_cmd = 0.0
 
     # ------------------------------------------------------------------ readouts
     @property
@@ -438,6 +459,13 @@ class ServoAxis(AxisBase):
     @property
     def trq_demand_pct(self) -> float:
         return self._t_dem / self._rated * 100.0
+
+    @property
+    def torque_command_pct(self) -> float:
+        """The torque command of the last cycle after the torque filter, the notches and the
+        limit, % rated: what the current loop takes (one cycle later with the computation
+        delay)."""
+        return self._tq_cmd / self._rated * 100.0
 
     @property
     def following_error_mm(self) -> float:
@@ -543,6 +571,15 @@ class ServoAxis(AxisBase):
         k_cmdf = self._k_cmdf
         tmax = self._tmax
         cmdtrq_per_acc = self._cmdtrq_per_acc
+        n1, n2 = self._notch
+        (n1s1, n1s2), (n2s1, n2s2) = self._notch_state
+        if n1 is not None:
+            n1b0, n1b1, n1b2, n1a1, n1a2 = n1
+        if n2 is not None:
+            n2b0, n2b1, n2b2, n2a1, n2a2 = n2
+        notch1 = n1 is not None
+        notch2 = n2 is not None
+        tq_cmd = self._tq_cmd
         enabled = self._enabled
         mode = int(self._mode) if enabled else 0
         target_pos = self._target_pos
@@ -646,6 +683,8 @@ class ServoAxis(AxisBase):
             if mode == 0:
                 t_dem = 0.0
                 tf = 0.0
+                n1s1 = n1s2 = n2s1 = n2s2 = 0.0
+                tq_cmd = 0.0
                 tm = 0.0
                 tl_prev = 0.0
                 integ = 0.0
@@ -667,15 +706,27 @@ class ServoAxis(AxisBase):
                     if ki == 0.0:
                         integ = 0.0
                 tf += kf * (t_dem - tf)
-                if tf > tmax:
+                tn = tf
+                if notch1:      # direct form II transposed
+                    y = n1b0 * tn + n1s1
+                    n1s1 = n1b1 * tn - n1a1 * y + n1s2
+                    n1s2 = n1b2 * tn - n1a2 * y
+                    tn = y
+                if notch2:
+                    y = n2b0 * tn + n2s1
+                    n2s1 = n2b1 * tn - n2a1 * y + n2s2
+                    n2s2 = n2b2 * tn - n2a2 * y
+                    tn = y
+                if tn > tmax:
                     tl = tmax
                     limited = True
-                elif tf < -tmax:
+                elif tn < -tmax:
                     tl = -tmax
                     limited = True
                 else:
-                    tl = tf
+                    tl = tn
                     limited = False
+                tq_cmd = tl
                 if delay1:
                     tl, tl_prev = tl_prev, tl
                 tm += k_cur * (tl - tm)
@@ -752,6 +803,8 @@ class ServoAxis(AxisBase):
         self._v_ref = v_ref
         self._integ = integ
         self._tf = tf
+        self._notch_state = ((n1s1, n1s2), (n2s1, n2s2))
+        self._tq_cmd = tq_cmd
         self._tm = tm
         self._tl_prev = tl_prev
         self._t_dem = t_dem

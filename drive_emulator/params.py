@@ -44,6 +44,13 @@ class DriveParams:
     gain_switching: int = 1
     pos_cmd_filter_ms: float = 0.0
     max_torque_pct: float = 300.0
+    # notch filters on the torque command (drive_emulator.notch); 5000 Hz = off
+    notch1_hz: float = 5000.0
+    notch1_width: float = 1.0
+    notch1_depth_pct: float = 0.0
+    notch2_hz: float = 5000.0
+    notch2_width: float = 1.0
+    notch2_depth_pct: float = 0.0
 
 
 _BY_INDEX = {spec.index: spec for spec in PARAMETERS + (MAX_TORQUE_SPEC,)}

@@ -14,7 +14,11 @@ from firmware_py.errors import ConfigError
 PARAM_FIELDS = (
     "inertia_ratio_pct", "pos_gain1", "spd_gain1", "spd_int1", "trq_filt1",
     "pos_gain2", "spd_gain2", "spd_int2", "trq_filt2", "pos_cmd_filter", "stiffness",
+    "notch1_hz", "notch1_width", "notch1_depth", "notch2_hz", "notch2_width", "notch2_depth",
 )
+
+#: a notch frequency at or above this is "off" (the emulated drive's convention, after MINAS)
+NOTCH_OFF_HZ = 5000.0
 
 
 @dataclass(slots=True)
@@ -31,6 +35,13 @@ class TunerParams:
     | pos_gain2 .. trq_filt2 | as above | gain set 2 (standstill set, section 3.5)  |
     | pos_cmd_filter     | ms   | position command filter time constant             |
     | stiffness          | -    | stiffness level R, 1..20                          |
+    | notch1_hz          | Hz   | notch 1 centre frequency; >= NOTCH_OFF_HZ = off   |
+    | notch1_width       | -    | notch 1 -3 dB bandwidth / centre frequency (1/Q)  |
+    | notch1_depth       | %    | notch 1 gain at the centre (0 full, 100 = none)   |
+    | notch2_hz .. notch2_depth | as above | notch 2                            |
+
+    The paper's tuner carries the notch fields unchanged (snapshot, rollback); a rule set
+    that suppresses a resonance sets them.
     """
 
     inertia_ratio_pct: float = 100.0
@@ -44,6 +55,12 @@ class TunerParams:
     trq_filt2: float = 0.5
     pos_cmd_filter: float = 0.0
     stiffness: int = 10
+    notch1_hz: float = NOTCH_OFF_HZ
+    notch1_width: float = 1.0
+    notch1_depth: float = 0.0
+    notch2_hz: float = NOTCH_OFF_HZ
+    notch2_width: float = 1.0
+    notch2_depth: float = 0.0
 
     def copy_from(self, other: "TunerParams") -> None:
         """Copy every field of ``other`` into self (allocates nothing; cycle-safe)."""
@@ -58,6 +75,12 @@ class TunerParams:
         self.trq_filt2 = other.trq_filt2
         self.pos_cmd_filter = other.pos_cmd_filter
         self.stiffness = other.stiffness
+        self.notch1_hz = other.notch1_hz
+        self.notch1_width = other.notch1_width
+        self.notch1_depth = other.notch1_depth
+        self.notch2_hz = other.notch2_hz
+        self.notch2_width = other.notch2_width
+        self.notch2_depth = other.notch2_depth
 
     def equals(self, other: "TunerParams") -> bool:
         """Field-by-field equality without building tuples (cycle-safe)."""
@@ -73,6 +96,12 @@ class TunerParams:
             and self.trq_filt2 == other.trq_filt2
             and self.pos_cmd_filter == other.pos_cmd_filter
             and self.stiffness == other.stiffness
+            and self.notch1_hz == other.notch1_hz
+            and self.notch1_width == other.notch1_width
+            and self.notch1_depth == other.notch1_depth
+            and self.notch2_hz == other.notch2_hz
+            and self.notch2_width == other.notch2_width
+            and self.notch2_depth == other.notch2_depth
         )
 
     def copy(self) -> "TunerParams":

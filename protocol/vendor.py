@@ -14,8 +14,8 @@ index    object                           sub-indices
 0x2F10   log (ring buffer of records)     ``LogSub`` (read seq, records DOMAIN, ...)
 0x2F20   signal generator (sine)          ``GeneratorSub``; status ``GeneratorStatus``
 0x2F30   trace (commanded/actual vel.)    ``TraceSub`` (rate, count, ..., data DOMAIN)
-0x3003   drive parameters, UNSIGNED16     ``PARAMETERS`` (sub-index 0, raw units)
-..0x3222
+0x3003   drive parameters, UNSIGNED16     ``PARAMETERS`` (sub-index 0, raw units; the
+..0x3222                                  notch filters 0x3201..0x3206 among them)
 0x3FFF   parameter staging                ``StagingSub`` (stage mode, commit, ...)
 0x6092   CiA 402 feed constant            sub1 feed [um], sub2 shaft revolutions
 =======  ===============================  ===========================================
@@ -39,7 +39,8 @@ __all__ = [
     "DEVICE_TYPE", "FEED_INDEX", "GENERATOR_AMPLITUDE_MAX_UM_S", "GENERATOR_INDEX",
     "GeneratorStatus", "GeneratorSub", "LOG_DTYPE", "LOG_EMPTY_SEQ", "LOG_INDEX",
     "LOG_MAX_PER_READ", "LOG_RECORD", "LOG_RECORD_SIZE", "LOG_RECORD_STRUCT", "LogSub",
-    "MAX_TORQUE_SPEC", "PARAMETERS", "POSITION_COUNTS_PER_REV", "PRODUCT_CODE", "ParamSpec",
+    "MAX_TORQUE_SPEC", "NOTCH_INDICES", "NOTCH_OFF_HZ", "PARAMETERS", "POSITION_COUNTS_PER_REV",
+    "PRODUCT_CODE", "ParamSpec",
     "REVISION", "STAGING_INDEX", "StagingSub", "TEST_RUN_INDEX", "TEST_RUN_MODE",
     "TEST_RUN_MODE_BIT", "TRACE_CAPACITY", "TRACE_DTYPE", "TRACE_INDEX", "TRACE_SAMPLE",
     "TRACE_SAMPLE_SIZE", "TestRunProgram", "TestRunSub", "TraceSub", "VENDOR_ID",
@@ -281,9 +282,31 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "Pr1.12 torque feed-forward from the commanded acceleration"),
     ParamSpec(0x3115, "gain switching", "gain_switching", "-", 1, 0, 1, 1,
               "Pr1.15 0 = always set 1, 1 = set 2 at standstill"),
+    *(
+        # Pr2.01..2.06: two notch (band-stop) filters on the torque command, after MINAS; the
+        # conventions (5000 Hz = off, width = -3 dB bandwidth / centre frequency, depth = gain
+        # at the centre in %) are NOTCH_OFF_HZ and docs/emulator_physics.md, "Notch filters"
+        spec
+        for n, base in ((1, 0x3201), (2, 0x3204))
+        for spec in (
+            ParamSpec(base, f"notch {n} frequency", f"notch{n}_hz", "Hz", 1, 50, 5000, 5000,
+                      f"Pr2.{base - 0x3200:02d} notch {n} centre frequency; 5000 = off"),
+            ParamSpec(base + 1, f"notch {n} width", f"notch{n}_width", "0.01", 0.01, 5, 500,
+                      100, f"Pr2.{base - 0x3200 + 1:02d} notch {n} width: -3 dB bandwidth of "
+                           f"the full notch / centre frequency (= 1/Q)"),
+            ParamSpec(base + 2, f"notch {n} depth", f"notch{n}_depth_pct", "%", 1, 0, 100, 0,
+                      f"Pr2.{base - 0x3200 + 2:02d} notch {n} depth: gain at the centre "
+                      f"frequency, 0 = full notch, 100 = pass-through"),
+        )
+    ),
     ParamSpec(0x3222, "position command filter", "pos_cmd_filter_ms", "0.1 ms", 0.1, 0, 10000, 0,
               "Pr2.22 first-order position command smoothing time constant"),
 )
+
+#: a notch frequency (Pr2.01, Pr2.04) at this value is off, as on MINAS drives
+NOTCH_OFF_HZ = 5000
+#: the notch objects, in PARAMETERS: frequency, width, depth of notch 1, then of notch 2
+NOTCH_INDICES = (0x3201, 0x3202, 0x3203, 0x3204, 0x3205, 0x3206)
 
 #: CiA 402 max torque, per mille of rated torque (the drive also clamps to the motor's peak)
 MAX_TORQUE_SPEC = ParamSpec(0x6072, "max torque", "max_torque_pct", "0.1 %", 0.1, 0, 5000, 3000,

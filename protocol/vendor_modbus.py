@@ -28,8 +28,9 @@ from enum import Enum
 
 from protocol.errors import ProtocolError
 from protocol.od import DataType
-from protocol.vendor import (LOG_INDEX, LOG_RECORD_SIZE, MAX_TORQUE_SPEC, PARAMETERS,
-                             STAGING_INDEX, TEST_RUN_INDEX, LogSub, StagingSub, TestRunSub)
+from protocol.vendor import (LOG_INDEX, LOG_RECORD_SIZE, MAX_TORQUE_SPEC, NOTCH_INDICES,
+                             PARAMETERS, STAGING_INDEX, TEST_RUN_INDEX, LogSub, StagingSub,
+                             TestRunSub)
 
 
 class Table(Enum):
@@ -108,11 +109,15 @@ U32, I32 = DataType.UNSIGNED32, DataType.INTEGER32
 #: holding register of the first tuning parameter; the parameters follow in table order
 PARAM_BASE_ADDRESS = 0
 
+# the parameters in register order: the notch filters (added later) after 0x6072, so the
+# addresses of the objects before them stay where they were
+_PARAM_ORDER = (tuple(s for s in PARAMETERS if s.index not in NOTCH_INDICES) + (MAX_TORQUE_SPEC,)
+                + tuple(s for s in PARAMETERS if s.index in NOTCH_INDICES))
 _PARAM_ROWS = tuple(
     _row(H, PARAM_BASE_ADDRESS + i, spec.index, spec.subindex, U16, "rw", spec.unit_raw,
          spec.name, f"{spec.description} (range {spec.min_raw}..{spec.max_raw}, "
                     f"factory {spec.default_raw})")
-    for i, spec in enumerate(PARAMETERS + (MAX_TORQUE_SPEC,))
+    for i, spec in enumerate(_PARAM_ORDER)
 )
 
 #: The whole map. Addresses are PDU addresses (from 0).

@@ -153,6 +153,28 @@ def test_parameters_read_write_and_abort_codes(peer):
         assert info.value.code == code
 
 
+def test_notch_parameters_write_reach_the_axis_and_out_of_range_aborts(peer):
+    emulator, node, _ = peer
+    # factory: both notches off (5000 Hz, MINAS' convention), width 1.00, full depth
+    assert [node.sdo[i].raw for i in range(0x3201, 0x3207)] == [5000, 100, 0, 5000, 100, 0]
+    node.sdo[0x3201].raw = 310
+    node.sdo[0x3202].raw = 45
+    node.sdo[0x3206].raw = 30
+    assert (node.sdo[0x3201].raw, node.sdo[0x3202].raw, node.sdo[0x3206].raw) == (310, 45, 30)
+    assert wait_until(lambda: emulator.axis.params.notch1_hz == 310.0)
+    p = emulator.axis.params
+    assert (p.notch1_width, p.notch2_depth_pct) == (pytest.approx(0.45), 30.0)
+    cases = [(0x3201, 5001, 0x06090031), (0x3201, 49, 0x06090032),       # 50..5000 Hz
+             (0x3202, 501, 0x06090031), (0x3202, 4, 0x06090032),         # width 0.05..5.00
+             (0x3203, 101, 0x06090031), (0x3206, 101, 0x06090031),       # depth 0..100 %
+             (0x3204, 0, 0x06090032), (0x3205, 0, 0x06090032)]
+    for index, raw, code in cases:
+        with pytest.raises(canopen.SdoAbortedError) as info:
+            node.sdo[index].raw = raw
+        assert info.value.code == code, (hex(index), raw)
+    assert node.sdo[0x3201].raw == 310 and emulator.axis.params.notch1_hz == 310.0
+
+
 def test_tpdo_remapped_with_pdo_save_carries_the_new_objects(peer):
     emulator, node, network = peer
     tpdo = node.tpdo[4]

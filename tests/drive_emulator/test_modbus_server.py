@@ -275,7 +275,7 @@ def test_function_code_not_served_answers_exception_01(drive, call):
 
 @pytest.mark.parametrize("call", [
     lambda c: c.read_holding_registers(50, count=1, device_id=NODE),        # unmapped
-    lambda c: c.read_holding_registers(10, count=10, device_id=NODE),       # runs into a gap
+    lambda c: c.read_holding_registers(15, count=10, device_id=NODE),       # 21.. is a gap
     lambda c: c.read_holding_registers(204, count=1, device_id=NODE),       # second word only
     lambda c: c.read_holding_registers(203, count=1, device_id=NODE),       # first word only
     lambda c: c.read_holding_registers(101, count=1, device_id=NODE),       # write-only commit

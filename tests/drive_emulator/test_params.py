@@ -9,8 +9,15 @@ from hypothesis import strategies as st
 from drive_emulator.params import (MAX_TORQUE_SPEC, PARAMETERS, DriveParams, ParamError,
                                    factory_raw, params_from_raw, params_to_raw)
 
-# (index, unit, min, max, default) transcribed from issue 3 and the brief
+# (index, unit, min, max, default) transcribed from issue 3 and the brief; the notch filters
+# Pr2.01..2.06 from issue 13 (MINAS numbering and its 5000 Hz = off; width 1/Q in 0.01, depth %)
 ISSUE_TABLE = {
+    0x3201: ("Hz", 50, 5000, 5000),
+    0x3202: ("0.01", 5, 500, 100),
+    0x3203: ("%", 0, 100, 0),
+    0x3204: ("Hz", 50, 5000, 5000),
+    0x3205: ("0.01", 5, 500, 100),
+    0x3206: ("%", 0, 100, 0),
     0x3003: ("-", 1, 20, 10),
     0x3004: ("%", 0, 10000, 100),
     0x3100: ("0.1 /s", 10, 30000, 500),

@@ -31,6 +31,23 @@ def test_params_copy_from_copies_every_field_and_dict_round_trips():
     assert not b.equals(a)
 
 
+def test_params_notch_fields_default_off_and_copy_compare_and_round_trip_field_by_field():
+    p = TunerParams()
+    assert (p.notch1_hz, p.notch2_hz) == (5000.0, 5000.0)        # MINAS: 5000 Hz = off
+    values = dict(notch1_hz=310.0, notch1_width=0.4, notch1_depth=5.0,
+                  notch2_hz=720.0, notch2_width=2.0, notch2_depth=50.0)
+    a = TunerParams(**values)
+    for name, value in values.items():     # each field on its own: copy_from and equals see it
+        b = TunerParams()
+        assert b.equals(TunerParams())
+        setattr(b, name, value)
+        assert not b.equals(TunerParams()), name
+        c = TunerParams()
+        c.copy_from(b)
+        assert c.equals(b) and getattr(c, name) == value, name
+    assert TunerParams.from_dict(a.as_dict()) == a
+
+
 def test_params_from_dict_unknown_key_raises_config_error():
     with pytest.raises(ConfigError, match="spd_gain3"):
         TunerParams.from_dict({"spd_gain3": 1.0})

@@ -102,6 +102,20 @@ def test_cli_eds_writes_a_file_canopen_loads(tmp_path):
         assert (var.data_type, var.access_type) == (int(e.data_type), e.access.value)
 
 
+def test_cli_eds_declares_the_notch_filters_with_their_ranges(tmp_path):
+    out = tmp_path / "drive.eds"
+    assert main(["eds", "-o", str(out)]) == 0
+    theirs = canopen.import_od(str(out), 1)
+    # Pr2.01..2.06 (issue 13): frequency 50..5000 Hz (5000 = off), width 5..500 x 0.01,
+    # depth 0..100 %
+    for index, lo, hi, default in ((0x3201, 50, 5000, 5000), (0x3202, 5, 500, 100),
+                                   (0x3203, 0, 100, 0), (0x3204, 50, 5000, 5000),
+                                   (0x3205, 5, 500, 100), (0x3206, 0, 100, 0)):
+        var = theirs[index]
+        assert (var.min, var.max, var.default, var.access_type) == (lo, hi, default, "rw")
+        assert var.data_type == canopen.objectdictionary.UNSIGNED16
+
+
 def test_cli_eds_falls_back_to_sample_dictionary_without_emulator(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "drive_emulator", None)
     out = tmp_path / "sample.eds"

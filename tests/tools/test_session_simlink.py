@@ -84,3 +84,19 @@ def test_simlink_drive_fault_ends_the_session_as_over_the_virtual_bus(tmp_path):
     assert sim["params_after"] == bus["params_after"] == sim["params_before"]
     logs = [(tmp_path / side / "log.csv").read_bytes() for side in ("sim", "bus")]
     assert logs[0] == logs[1]
+
+
+def test_session_snapshot_and_final_set_carry_the_drive_notches(tmp_path):
+    # a drive that starts with both notches set: the snapshot holds them, the paper's tuner
+    # leaves them alone, and the set the session leaves on the drive (read back) still has them
+    notches = {0x3201: 320, 0x3202: 40, 0x3203: 10, 0x3204: 900, 0x3205: 150, 0x3206: 0}
+    link = SimLink(seed=1, params_raw=notches)
+    result = TuningSession(link, DriveProfile.default(),
+                           SessionOptions(name="notch", program="constant", window=300,
+                                          max_windows=2), tmp_path).run()
+    before = json.loads((tmp_path / "params_before.json").read_text())
+    expect = {"notch1_hz": 320.0, "notch1_width": 0.4, "notch1_depth": 10.0,
+              "notch2_hz": 900.0, "notch2_width": 1.5, "notch2_depth": 0.0}
+    assert {k: before["engineering"][k] for k in expect} == expect
+    assert {k: result["params_after"][k] for k in expect} == expect
+    assert link.axis.params.notch1_hz == 320.0 and link.axis.params.notch2_width == 1.5

@@ -27,6 +27,12 @@ LOGICAL_PARAMS = (
     "trq_filt2",
     "pos_cmd_filter",
     "stiffness",
+    "notch1_hz",
+    "notch1_width",
+    "notch1_depth",
+    "notch2_hz",
+    "notch2_width",
+    "notch2_depth",
 )
 
 _TYPES = {

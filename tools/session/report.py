@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from firmware_py.params import NOTCH_OFF_HZ
 from tools.logs.atomic import atomic_write_text
 from tools.session.plots import (plot_errors_vs_time, plot_velocity_vs_position,
                                  plot_window_metrics)
@@ -21,6 +22,12 @@ PARAM_LABELS = {
     "trq_filt2": ("Torque filter 2", "ms"),
     "pos_cmd_filter": ("Position cmd filter", "ms"),
     "stiffness": ("Stiffness level", "-"),
+    "notch1_hz": ("Notch 1 frequency (5000 = off)", "Hz"),
+    "notch1_width": ("Notch 1 width", "-"),
+    "notch1_depth": ("Notch 1 depth", "%"),
+    "notch2_hz": ("Notch 2 frequency (5000 = off)", "Hz"),
+    "notch2_width": ("Notch 2 width", "-"),
+    "notch2_depth": ("Notch 2 depth", "%"),
 }
 RESULT_LABELS = (
     ("mae_vel", "MAE_vel", "mm/s"),
@@ -52,9 +59,22 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 _DIGITS = {"inertia_ratio_pct": 0, "trq_filt1": 2, "trq_filt2": 2, "stiffness": 0}
 
 
+_DIGITS.update({f"notch{n}_{k}": d for n in (1, 2) for k, d in (("hz", 0), ("width", 2),
+                                                                   ("depth", 0))})
+
+
+def _notch_on(params: dict, n: int) -> bool:
+    hz = params.get(f"notch{n}_hz")
+    return hz is not None and hz < NOTCH_OFF_HZ
+
+
 def params_table(before: dict, after: dict) -> list[str]:
+    """Before/after rows; a notch's rows only when it is on in either set."""
     rows = []
     for key, (label, unit) in PARAM_LABELS.items():
+        if key.startswith("notch") and not (_notch_on(before, int(key[5]))
+                                            or _notch_on(after, int(key[5]))):
+            continue
         d = _DIGITS.get(key, 1)
         rows.append([f"{label} [{unit}]", _num(before.get(key), d), _num(after.get(key), d)])
     return _table(["Parameter", "before", "after"], rows)
