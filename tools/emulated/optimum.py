@@ -177,6 +177,8 @@ class Scorer:
         }
         if "vel_ff_pct" in self.profile.params:
             out["vel_ff_pct"] = float(c.vff_pct)
+        for name in LOGICAL_PARAMS:            # the rest (the notches: off) as the factory set
+            out.setdefault(name, f[name])
         return out
 
     def raw_of(self, params: dict[str, float]) -> dict[int, int]:

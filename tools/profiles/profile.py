@@ -27,6 +27,12 @@ LOGICAL_PARAMS = (
     "trq_filt2",
     "pos_cmd_filter",
     "stiffness",
+    "notch1_hz",
+    "notch1_width",
+    "notch1_depth",
+    "notch2_hz",
+    "notch2_width",
+    "notch2_depth",
 )
 # Parameters a profile may map but the tuning session does not snapshot or write: the offline
 # search (`servotune optimum`) varies them where a profile maps them.
