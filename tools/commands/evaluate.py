@@ -72,7 +72,7 @@ def run(args) -> int:
         raise UserError(f"--window must be >= 20 records (got {args.window})")
     if args.max_windows is not None and args.max_windows < 1:
         raise UserError(f"--max-windows must be >= 1 (got {args.max_windows})")
-    progress = None if (args.quiet or args.json) else (
+    progress = None if args.quiet else (
         lambda line: print(line, file=sys.stderr, flush=True))
     try:
         res = evaluate_family(

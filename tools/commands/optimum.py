@@ -115,7 +115,7 @@ def run(args) -> int:
         from tools.emulated.family import plant_family
         plant = plant_family(1, 0)[0][1]          # member 0 of any family: the default plant
     seed = plant.disturbance.seed if args.seed is None else args.seed
-    progress = None if (args.quiet or args.json) else (
+    progress = None if args.quiet else (
         lambda line: print(line, file=sys.stderr, flush=True))
     try:
         result = search(plant, program=args.program, budget=args.budget,
