@@ -72,6 +72,8 @@ class AxisBase:
 
     #: modes of operation (0x6060 values) this axis runs; a subclass narrows or widens it
     SUPPORTED_MODES: tuple[int, ...] = ()
+    #: the free-running capture (0x2F31) the device attaches; None = none
+    capture = None
 
     @property
     def supported_drive_modes(self) -> int:
@@ -143,17 +145,26 @@ class AxisBase:
 
     def step(self) -> None:
         """One servo cycle."""
-        self._advance(1)
+        self.run_steps(1)
 
     def run(self, seconds: float) -> None:
         """Simulate ``seconds`` (rounded to whole servo cycles)."""
-        n = int(round(seconds / self.servo_dt_s))
-        if n > 0:
-            self._advance(n)
+        self.run_steps(int(round(seconds / self.servo_dt_s)))
 
     def run_steps(self, n: int) -> None:
-        if n > 0:
-            self._advance(int(n))
+        """Simulate ``n`` servo cycles. While a capture (``self.capture``, a
+        ``drive_emulator.scope.Capture``) records, the cycles run in pieces that end at its
+        sample instants; the pieces give the same floating-point result as one run."""
+        n = int(n)
+        cap = self.capture
+        while n > 0:
+            if cap is None or not cap.recording:
+                self._advance(n)
+                return
+            k = min(n, cap.steps_to_sample())
+            self._advance(k)
+            n -= k
+            cap.stepped(k, self)
 
 
 class ServoAxis(AxisBase):
@@ -402,7 +413,7 @@ class ServoAxis(AxisBase):
         step (``sine_mm_s(step)``, steps counted from the generator start), held over the step."""
         for j in range(n):
             self.set_velocity_target(offset_mm_s + sine_mm_s(base_step + j + 0.5))
-            self._advance(1)
+            self.run_steps(1)
 
     def reset_state(self, motor_pos_mm: float = 0.0, motor_vel_mm_s: float = 0.0,
                     twist_mm: float = 0.0, load_vel_mm_s: float | None = None) -> None:
@@ -788,6 +799,12 @@ class ServoAxis(AxisBase):
                 # instantaneous): the samples then carry the period's impulse, which is what
                 # the tuner's eq. 5 compares, and a ringing mode averages out of them
                 inv_n = 1.0 / n_in_period
+                # what the statusword provider reads (torque limit, following error) as of
+                # this cycle, not of the start of this run of cycles: the record is then the
+                # same however the cycles were grouped (a capture runs them in pieces)
+                self._limited = limited
+                self._pf = pf
+                self._counts = counts
                 log_append(int(round(steps * dt * 1000.0)), vf, vel_fb, pf, pos_fb,
                            sum_af * inv_n * cmdtrq_per_acc, sum_trq * inv_n, fe, status(),
                            param_set)

@@ -20,6 +20,8 @@ Decisions where CiA 402 leaves room (also in docs/emulator_device.md):
   NMT STOPPED and on heartbeat loss.
 - The signal generator (0x2F20) runs only in OPERATION ENABLED in PV or CSV; leaving that
   state or mode, or a fault, aborts it.
+- The capture (0x2F31) is free-running: it starts in any state and mode and nothing but a
+  write of 0 or the end of its count stops it (a fault, a mode change or a disable do not).
 """
 
 from __future__ import annotations
@@ -32,13 +34,13 @@ from protocol.cia402 import Cia402State, ControlwordBit, StatuswordBit, next_sta
 from protocol.emcy import EmcyCode, ErrorRegister
 from protocol.errors import SdoAbortCode, SdoAbortError
 from protocol.od import ObjectDictionary
-from protocol.vendor import (GENERATOR_INDEX, TEST_RUN_INDEX, TEST_RUN_MODE, TRACE_INDEX,
-                             GeneratorSub, TestRunSub, TraceSub)
+from protocol.vendor import (CAPTURE_INDEX, GENERATOR_INDEX, TEST_RUN_INDEX, TEST_RUN_MODE,
+                             TRACE_INDEX, CaptureSub, GeneratorSub, TestRunSub, TraceSub)
 
 from drive_emulator.axis import AxisBase, AxisMode
 from drive_emulator.dictionary import MODE_CSP, MODE_CST, MODE_CSV, MODE_PP, MODE_PV
 from drive_emulator.programs import ProgramError, TestRunConfig
-from drive_emulator.scope import Scope, ScopeError, check_frequency, check_trace_rate
+from drive_emulator.scope import Capture, Scope, ScopeError, check_frequency, check_trace_rate
 
 __all__ = ["Cia402Drive", "ProfileGenerator", "State"]
 
@@ -130,6 +132,8 @@ class Cia402Drive:
         self.halted = False
         self.running_cfg: TestRunConfig | None = None   # the test-run program last started
         self.scope = Scope(self.axis.servo_rate_hz)
+        self.capture = Capture(self.axis.servo_rate_hz)
+        self.axis.capture = self.capture
         self._cw_prev = 0
         self._gen: ProfileGenerator | None = None
         self._pp_ack = False
@@ -432,6 +436,41 @@ class Cia402Drive:
     def trace_data(self) -> bytes:
         """0x2F30:6: at most 0x2F30:7 samples from the read offset."""
         return self.scope.read(self.dictionary.get((TRACE_INDEX, TraceSub.MAX_PER_READ)))
+
+    # ------------------------------------------------------------------ capture 0x2F31
+    def on_capture_control(self, value: int) -> None:
+        if value == 0:
+            self.capture.stop()
+            return
+        od, C = self.dictionary, CaptureSub
+        try:
+            self.capture.start(od.get((CAPTURE_INDEX, C.RATE_HZ)),
+                               od.get((CAPTURE_INDEX, C.SAMPLE_COUNT)))
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, CAPTURE_INDEX, C.CONTROL, str(exc)) from None
+
+    def on_capture_rate(self, value: int) -> None:
+        if self.capture.recording:
+            raise SdoAbortError(SdoAbortCode.CANNOT_STORE_DEVICE_STATE, CAPTURE_INDEX,
+                                CaptureSub.RATE_HZ,
+                                "the capture rate cannot change while it records: stop it "
+                                "(0x2F31:3 = 0) or wait for status 3")
+        try:
+            check_trace_rate(value, self.axis.servo_rate_hz)
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, CAPTURE_INDEX, CaptureSub.RATE_HZ,
+                                str(exc)) from None
+
+    def on_capture_offset(self, value: int) -> None:
+        try:
+            self.capture.set_read_offset(value)
+        except ScopeError as exc:
+            raise SdoAbortError(exc.abort_code, CAPTURE_INDEX, CaptureSub.READ_OFFSET,
+                                str(exc)) from None
+
+    def capture_data(self) -> bytes:
+        """0x2F31:7: at most 0x2F31:8 samples from the read offset."""
+        return self.capture.read(self.dictionary.get((CAPTURE_INDEX, CaptureSub.MAX_PER_READ)))
 
     def _advance_scope(self, n_steps: int) -> int:
         """Run up to ``n_steps`` with the signal generator on; returns the steps run.

@@ -23,7 +23,8 @@ An entry's ``unit`` is the unit of ``raw * scale`` (mm, mm/s, mm/s^2, % with sca
 Manufacturer objects, declared with their sub-indices in ``protocol.vendor`` (the family's
 manufacturer profile, which the tools read too): drive parameters 0x3003..0x3222
 (``PARAMETERS``, raw units, ``engineering = raw * scale``), parameter staging 0x3FFF, test run
-0x2E00, log 0x2F10, signal generator 0x2F20 and trace 0x2F30 (the logic: ``drive_emulator.scope``).
+0x2E00, log 0x2F10, signal generator 0x2F20, trace 0x2F30 and capture 0x2F31 (the logic:
+``drive_emulator.scope``).
 CiA 402 feed constant 0x6092 (the screw lead in um per revolution). This module adds what the
 declaration leaves to the drive: names, access, ranges, factory values and descriptions.
 """
@@ -38,12 +39,12 @@ from protocol.od import Access, DataType, ObjectDictionary, ObjectType, OdEntry
 from protocol.pdo import add_pdo_objects, set_default_mapping
 
 from protocol.cia402 import OpMode
-from protocol.vendor import (DEVICE_TYPE, FEED_INDEX, GENERATOR_AMPLITUDE_MAX_UM_S,
-                             GENERATOR_INDEX, LOG_INDEX, LOG_MAX_PER_READ, MAX_TORQUE_SPEC,
+from protocol.vendor import (CAPTURE_CAPACITY, CAPTURE_INDEX, DEVICE_TYPE, FEED_INDEX,
+                             GENERATOR_AMPLITUDE_MAX_UM_S, GENERATOR_INDEX, LOG_INDEX, LOG_MAX_PER_READ, MAX_TORQUE_SPEC,
                              PARAMETERS, PRODUCT_CODE, REVISION, STAGING_INDEX, TEST_RUN_INDEX,
                              TEST_RUN_MODE, TRACE_CAPACITY, TRACE_INDEX, VENDOR_ID,
-                             GeneratorSub, LogSub, StagingSub, TestRunSub, TraceSub,
-                             supported_drive_modes)
+                             CaptureSub, GeneratorSub, LogSub, StagingSub, TestRunSub,
+                             TraceSub, supported_drive_modes)
 
 from drive_emulator.programs import TestRunConfig
 
@@ -335,6 +336,36 @@ def _scope(od: ObjectDictionary) -> None:
                          "after the recording start"),
         _var(TRACE_INDEX, "Max samples per read", U16, RW, 4096, sub=S.MAX_PER_READ, lo=1,
              hi=TRACE_CAPACITY),
+    ])
+    S = CaptureSub
+    od.add_record(CAPTURE_INDEX, "Capture", [
+        _var(CAPTURE_INDEX, "Capture rate", U32, RW, TRACE_RATE_DEFAULT_HZ, sub=S.RATE_HZ,
+             unit="Hz",
+             description="must divide the servo rate (sub9) exactly (else abort 0x06090030); "
+                         "refused 0x08000022 while recording"),
+        _var(CAPTURE_INDEX, "Sample count", U32, RW, 2000, sub=S.SAMPLE_COUNT, lo=1,
+             hi=CAPTURE_CAPACITY, description="samples one capture records"),
+        _var(CAPTURE_INDEX, "Control", U8, RW, 0, sub=S.CONTROL, lo=0, hi=1,
+             description="1 = start, in any state and mode (clears the buffer; sample k at the "
+                         "end of servo cycle (k + 1) x servo rate / rate after the start); "
+                         "0 = stop. Reads 1 while recording"),
+        _var(CAPTURE_INDEX, "Status", U8, RO, 0, sub=S.STATUS,
+             description="0 idle, 2 recording, 3 done, 4 stopped by writing 0"),
+        _var(CAPTURE_INDEX, "Recorded", U32, RO, 0, sub=S.RECORDED,
+             description="samples recorded in the current capture"),
+        _var(CAPTURE_INDEX, "Read offset", U32, RW, 0, sub=S.READ_OFFSET,
+             description="first sample the next read of sub7 returns; above sub5: abort "
+                         "0x06090031"),
+        _var(CAPTURE_INDEX, "Data", DataType.DOMAIN, RO, b"", sub=S.DATA,
+             description="at most sub8 samples from sub6 (sub6 advances by the count "
+                         "returned); 12 bytes each, little-endian REAL32: commanded velocity "
+                         "mm/s, velocity error (commanded - actual) mm/s, torque command % "
+                         "rated (after filter, notches and limit)"),
+        _var(CAPTURE_INDEX, "Max samples per read", U16, RW, 4096, sub=S.MAX_PER_READ, lo=1,
+             hi=CAPTURE_CAPACITY),
+        _var(CAPTURE_INDEX, "Servo rate", U32, RO, 2000, sub=S.SERVO_RATE_HZ, unit="Hz",
+             description="the servo rate of the axis; the capture rate must divide it"),
+        _var(CAPTURE_INDEX, "Capacity", U32, RO, CAPTURE_CAPACITY, sub=S.CAPACITY),
     ])
 
 

@@ -15,8 +15,8 @@ import threading
 from typing import Callable
 
 from protocol.od import ObjectDictionary
-from protocol.vendor import (GENERATOR_INDEX, LOG_INDEX, STAGING_INDEX, TRACE_INDEX,
-                             GeneratorSub, LogSub, StagingSub, TraceSub)
+from protocol.vendor import (CAPTURE_INDEX, GENERATOR_INDEX, LOG_INDEX, STAGING_INDEX,
+                             TRACE_INDEX, CaptureSub, GeneratorSub, LogSub, StagingSub, TraceSub)
 
 from drive_emulator.axis import AxisBase
 from drive_emulator.cia402_drive import Cia402Drive
@@ -66,6 +66,12 @@ def live_reads(axis: AxisBase, counts_per_mm: float, drive: Cia402Drive,
         (TRACE_INDEX, TraceSub.RECORDED): lambda: drive.scope.trace.recorded,
         (TRACE_INDEX, TraceSub.READ_OFFSET): lambda: drive.scope.read_offset,
         (TRACE_INDEX, TraceSub.DATA): drive.trace_data,
+        (CAPTURE_INDEX, CaptureSub.CONTROL): lambda: 1 if drive.capture.recording else 0,
+        (CAPTURE_INDEX, CaptureSub.STATUS): lambda: int(drive.capture.status),
+        (CAPTURE_INDEX, CaptureSub.RECORDED): lambda: drive.capture.recorded,
+        (CAPTURE_INDEX, CaptureSub.READ_OFFSET): lambda: drive.capture.read_offset,
+        (CAPTURE_INDEX, CaptureSub.DATA): drive.capture_data,
+        (CAPTURE_INDEX, CaptureSub.SERVO_RATE_HZ): lambda: int(round(axis.servo_rate_hz)),
     }
 
 
@@ -86,6 +92,9 @@ def application_writes(axis: AxisBase, drive: Cia402Drive, params: ParameterStor
         (GENERATOR_INDEX, GeneratorSub.CONTROL): drive.on_generator_control,
         (TRACE_INDEX, TraceSub.RATE_HZ): drive.on_trace_rate,
         (TRACE_INDEX, TraceSub.READ_OFFSET): drive.on_trace_offset,
+        (CAPTURE_INDEX, CaptureSub.CONTROL): drive.on_capture_control,
+        (CAPTURE_INDEX, CaptureSub.RATE_HZ): drive.on_capture_rate,
+        (CAPTURE_INDEX, CaptureSub.READ_OFFSET): drive.on_capture_offset,
         0x6040: drive.on_controlword,
         0x6060: drive.on_mode,
         0x607A: drive.on_target_position,

@@ -1,4 +1,5 @@
-"""The drive's built-in oscilloscope: a sine signal generator (0x2F20) and a trace (0x2F30).
+"""The drive's built-in oscilloscope: a sine signal generator (0x2F20), a trace (0x2F30) and
+a free-running capture (0x2F31, ``Capture``: the fast look at the servo band, in any mode).
 
 A commissioning tool excites the velocity loop with a sine and records commanded and actual
 velocity at a fixed rate; the master uploads the samples through a DOMAIN object. This module
@@ -36,12 +37,13 @@ import math
 import numpy as np
 
 from protocol.errors import SdoAbortCode
-from protocol.vendor import TRACE_CAPACITY, TRACE_DTYPE, TRACE_SAMPLE_SIZE, GeneratorStatus
+from protocol.vendor import (CAPTURE_CAPACITY, CAPTURE_DTYPE, CAPTURE_SAMPLE_SIZE, TRACE_CAPACITY,
+                             TRACE_DTYPE, TRACE_SAMPLE_SIZE, CaptureStatus, GeneratorStatus)
 
 from drive_emulator.errors import EmulatorError
 
-__all__ = ["GeneratorStatus", "Scope", "ScopeError", "TRACE_CAPACITY", "TraceBuffer",
-           "check_frequency", "check_trace_rate"]
+__all__ = ["Capture", "CaptureStatus", "GeneratorStatus", "Scope", "ScopeError",
+           "TRACE_CAPACITY", "TraceBuffer", "check_frequency", "check_trace_rate"]
 
 _I32_LO, _I32_HI = -(2 ** 31), 2 ** 31 - 1
 
@@ -215,3 +217,96 @@ class Scope:
         data = self.trace.read_bytes(self.read_offset, max_count)
         self.read_offset += len(data) // TRACE_SAMPLE_SIZE
         return data
+
+
+class Capture:
+    """The free-running capture of 0x2F31 (``protocol.vendor.CaptureSub`` has the protocol).
+
+    The axis calls it between pieces of servo steps (``AxisBase.run_steps``): while recording,
+    it asks ``steps_to_sample()`` how many steps it may run, runs them, then calls
+    ``stepped(n, axis)``; the capture takes a sample of the axis (``cmd_vel_mm_s``,
+    ``act_vel_mm_s``, ``torque_command_pct``) when one is due. It never changes the axis, so a
+    capture leaves the trajectory bit-identical. The buffer is allocated once.
+    """
+
+    def __init__(self, servo_rate_hz: float, capacity: int = CAPTURE_CAPACITY) -> None:
+        rate = float(servo_rate_hz)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"servo rate must be > 0 Hz (got {rate})")
+        self.servo_rate_hz = rate
+        self.capacity = int(capacity)
+        self._buf = np.zeros(self.capacity, dtype=CAPTURE_DTYPE)
+        self.status = CaptureStatus.IDLE
+        self.recorded = 0
+        self.read_offset = 0
+        self.rate_hz = 0.0
+        self._decimation = 1
+        self._n_samples = 0
+        self._countdown = 1
+
+    @property
+    def recording(self) -> bool:
+        return self.status is CaptureStatus.RECORDING
+
+    @property
+    def decimation(self) -> int:
+        return self._decimation
+
+    def start(self, rate_hz: int, n_samples: int) -> None:
+        """Clear and record ``n_samples`` at ``rate_hz``, the first sample after the next
+        servo rate / rate_hz steps. Refusals raise ScopeError."""
+        decimation = check_trace_rate(int(rate_hz), self.servo_rate_hz)
+        if not 1 <= int(n_samples) <= self.capacity:
+            raise ScopeError(SdoAbortCode.VALUE_TOO_HIGH,
+                             f"capture sample count {n_samples} must be 1..{self.capacity}")
+        self.rate_hz = self.servo_rate_hz / decimation
+        self._decimation = decimation
+        self._n_samples = int(n_samples)
+        self._countdown = decimation
+        self.recorded = 0
+        self.read_offset = 0
+        self.status = CaptureStatus.RECORDING
+
+    def stop(self) -> None:
+        """A write of 0: a capture still recording is STOPPED (its samples stay readable)."""
+        if self.recording:
+            self.status = CaptureStatus.STOPPED
+
+    def steps_to_sample(self) -> int:
+        """Servo steps until the next sample instant (>= 1)."""
+        return max(1, self._countdown)
+
+    def stepped(self, n_steps: int, axis) -> None:
+        """The axis ran ``n_steps`` (never more than ``steps_to_sample()``)."""
+        if not self.recording:
+            return
+        self._countdown -= int(n_steps)
+        if self._countdown > 0:
+            return
+        cmd = axis.cmd_vel_mm_s
+        row = self._buf[self.recorded]
+        row["cmd_vel_mm_s"] = cmd
+        row["vel_err_mm_s"] = cmd - axis.act_vel_mm_s
+        row["torque_cmd_pct"] = axis.torque_command_pct
+        self.recorded += 1
+        self._countdown = self._decimation
+        if self.recorded >= self._n_samples:
+            self.status = CaptureStatus.DONE
+
+    def set_read_offset(self, offset: int) -> None:
+        if offset > self.recorded:
+            raise ScopeError(SdoAbortCode.VALUE_TOO_HIGH,
+                             f"read offset {offset} is beyond the capture: {self.recorded} "
+                             f"samples recorded (0x2F31:5)")
+        self.read_offset = int(offset)
+
+    def read(self, max_count: int) -> bytes:
+        """Packed samples from the read offset, at most ``max_count``; the offset advances."""
+        n = max(0, min(int(max_count), self.recorded - self.read_offset))
+        data = self._buf[self.read_offset:self.read_offset + n].tobytes()
+        self.read_offset += len(data) // CAPTURE_SAMPLE_SIZE
+        return data
+
+    def samples(self) -> np.ndarray:
+        """A copy of the samples recorded so far (CAPTURE_DTYPE)."""
+        return self._buf[:self.recorded].copy()

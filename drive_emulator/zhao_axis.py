@@ -242,6 +242,12 @@ class ZhaoAxis(AxisBase):
         return self._kt * u_i * self._inv_kii * self._pct_per_nm
 
     @property
+    def torque_command_pct(self) -> float:
+        """The torque the current loop is commanded (the torque demand; this model has no
+        torque filter or notch), % rated: what the capture 0x2F31 records."""
+        return self.trq_demand_pct
+
+    @property
     def following_error_mm(self) -> float:
         return self._pf - self.act_pos_mm
 

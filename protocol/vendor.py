@@ -14,6 +14,7 @@ index    object                           sub-indices
 0x2F10   log (ring buffer of records)     ``LogSub`` (read seq, records DOMAIN, ...)
 0x2F20   signal generator (sine)          ``GeneratorSub``; status ``GeneratorStatus``
 0x2F30   trace (commanded/actual vel.)    ``TraceSub`` (rate, count, ..., data DOMAIN)
+0x2F31   capture (fast look, any mode)    ``CaptureSub``; samples ``CAPTURE_SAMPLE``
 0x3003   drive parameters, UNSIGNED16     ``PARAMETERS`` (sub-index 0, raw units; the
 ..0x3222                                  notch filters 0x3201..0x3206 among them)
 0x3FFF   parameter staging                ``StagingSub`` (stage mode, commit, ...)
@@ -36,6 +37,8 @@ import numpy as np
 from protocol.cia402 import supported_modes_value
 
 __all__ = [
+    "CAPTURE_CAPACITY", "CAPTURE_DTYPE", "CAPTURE_INDEX", "CAPTURE_SAMPLE", "CAPTURE_SAMPLE_SIZE",
+    "CaptureStatus", "CaptureSub", "decode_capture_samples",
     "DEVICE_TYPE", "FEED_INDEX", "GENERATOR_AMPLITUDE_MAX_UM_S", "GENERATOR_INDEX",
     "GeneratorStatus", "GeneratorSub", "LOG_DTYPE", "LOG_EMPTY_SEQ", "LOG_INDEX",
     "LOG_MAX_PER_READ", "LOG_RECORD", "LOG_RECORD_SIZE", "LOG_RECORD_STRUCT", "LogSub",
@@ -203,6 +206,61 @@ def decode_trace_samples(data: bytes) -> np.ndarray:
         raise ValueError(f"trace data length {len(data)} is not a multiple of "
                          f"{TRACE_SAMPLE_SIZE}")
     return np.frombuffer(bytes(data), dtype=TRACE_DTYPE).copy()
+
+
+# --- free-running capture 0x2F31 (the fast look) -----------------------------------------
+CAPTURE_INDEX = 0x2F31          # servo-band capture of velocity error and torque command
+CAPTURE_CAPACITY = 16384        # samples the capture buffer holds (0x2F31:10)
+
+
+class CaptureSub(IntEnum):
+    """Sub-indices of 0x2F31.
+
+    A free-running capture: started by writing 1 to CONTROL in any state and mode (a test run
+    going on, the generator, standstill, disabled), it records SAMPLE_COUNT samples, one every
+    servo rate / RATE_HZ servo cycles, sample k at the end of cycle (k + 1) x decimation after
+    the start; then STATUS is DONE. Nothing else of the drive changes."""
+
+    RATE_HZ = 1         # UNSIGNED32 rw, must divide the servo rate (sub9)
+    SAMPLE_COUNT = 2    # UNSIGNED32 rw, 1..CAPTURE_CAPACITY
+    CONTROL = 3         # UNSIGNED8 rw: 1 = start (clears the buffer), 0 = stop; reads 1 running
+    STATUS = 4          # UNSIGNED8 ro, CaptureStatus
+    RECORDED = 5        # UNSIGNED32 ro
+    READ_OFFSET = 6     # UNSIGNED32 rw, first sample the next read of sub7 returns
+    DATA = 7            # DOMAIN ro, packed CAPTURE_SAMPLEs from sub6 (sub6 advances)
+    MAX_PER_READ = 8    # UNSIGNED16 rw, 1..CAPTURE_CAPACITY
+    SERVO_RATE_HZ = 9   # UNSIGNED32 ro, the servo rate the rate must divide
+    CAPACITY = 10       # UNSIGNED32 ro, CAPTURE_CAPACITY
+
+
+class CaptureStatus(IntEnum):
+    """0x2F31:4."""
+
+    IDLE = 0
+    RECORDING = 2
+    DONE = 3
+    STOPPED = 4      # stopped by a write of 0 before the count was reached
+
+
+# One capture sample, 12 bytes little-endian, all at the same servo cycle:
+#   cmd_vel_mm_s     mm/s, commanded velocity (after the position command filter; the log's)
+#   vel_err_mm_s     mm/s, commanded minus detected motor velocity (the log's cmd - act)
+#   torque_cmd_pct   % rated, torque command into the current loop (after the torque filter,
+#                    the notch filters and the torque limit)
+CAPTURE_SAMPLE = cs.Struct("cmd_vel_mm_s" / cs.Float32l, "vel_err_mm_s" / cs.Float32l,
+                           "torque_cmd_pct" / cs.Float32l)
+CAPTURE_SAMPLE_SIZE = 12
+CAPTURE_DTYPE = np.dtype([("cmd_vel_mm_s", "<f4"), ("vel_err_mm_s", "<f4"),
+                          ("torque_cmd_pct", "<f4")])
+assert CAPTURE_SAMPLE.sizeof() == CAPTURE_SAMPLE_SIZE == CAPTURE_DTYPE.itemsize
+
+
+def decode_capture_samples(data: bytes) -> np.ndarray:
+    """Samples (CAPTURE_DTYPE) from a whole number of 12-byte samples (an upload of 0x2F31:7)."""
+    if len(data) % CAPTURE_SAMPLE_SIZE:
+        raise ValueError(f"capture data length {len(data)} is not a multiple of "
+                         f"{CAPTURE_SAMPLE_SIZE}")
+    return np.frombuffer(bytes(data), dtype=CAPTURE_DTYPE).copy()
 
 
 # --- parameter staging 0x3FFF -----------------------------------------------------------

@@ -18,8 +18,11 @@ with the same session over a bus. It keeps to what the drive shows on the bus
 - the log is the axis' own ring buffer (the device's 20,000 records), read by sequence number;
   a record overwritten before it was read raises LogOverrun.
 
+- ``fast_look(seconds)`` is ``advance(seconds)`` with the drive's free-running capture
+  (0x2F31, the same ``drive_emulator.scope.Capture``) recording the servo band.
+
 What a tuning session does not use (PDO, SDO, NMT, heartbeats, the other modes of operation,
-the scope) is not here: for those, run the session against ``DriveEmulator`` over a bus.
+the generator and trace) is not here: for those, run the session against ``DriveEmulator`` over a bus.
 """
 
 from __future__ import annotations
@@ -33,9 +36,12 @@ from drive_emulator.dictionary import build_dictionary
 from drive_emulator.params import ParamError, factory_raw, params_from_raw, spec_for
 from drive_emulator.plant import Plant
 from drive_emulator.programs import ProgramError, TestRunConfig
+from drive_emulator.scope import Capture
 from protocol.cia402 import Cia402State, StatuswordBit, next_state, statusword_bits
+from protocol.vendor import CAPTURE_CAPACITY
 from tools import interrupt
-from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
+from tools.links.base import (ApplyError, DriveLink, DriveLost, FastLook, Identity, LinkError,
+                              LogOverrun, fast_look_plan)
 from tools.profiles.profile import DriveProfile, ParamMap
 
 State = Cia402State
@@ -87,6 +93,8 @@ class SimLink(DriveLink):
         self.axis = ServoAxis(self.plant, params, seed=seed, log_capacity=LOG_CAPACITY_RECORDS)
         self.axis.set_log_period(log_period_ms)
         self.axis.statusword_provider = self.statusword
+        self._capture = Capture(self.axis.servo_rate_hz)       # as the device's 0x2F31
+        self.axis.capture = self._capture
         period_us = int(self._od.get(0x1006))
         self.cycle_steps = max(1, int(round(period_us / 1e6 / self.axis.servo_dt_s)))
         self._state = State.SWITCH_ON_DISABLED
@@ -264,6 +272,24 @@ class SimLink(DriveLink):
         axis.velocity_accel_mm_s2 = int(self._od.get(0x6085)) / 1000.0
         axis.set_velocity_target(0.0)
         axis.set_following_error_window(math.inf, 0)
+
+    # -- the fast look ----------------------------------------------------------------------
+    def fast_look(self, seconds: float) -> FastLook:
+        """``advance(seconds)`` with the drive's capture (0x2F31's logic, the same
+        ``drive_emulator.scope.Capture``) recording at the servo rate, or the highest integer
+        fraction of it that fits the capture; the samples are the float32 values the device
+        would upload."""
+        axis = self.axis
+        cycles = max(1, int(round(seconds / (self.cycle_steps * axis.servo_dt_s))))
+        drive_s = cycles * self.cycle_steps * axis.servo_dt_s
+        rate_hz, n = fast_look_plan(drive_s, axis.servo_rate_hz, CAPTURE_CAPACITY)
+        capture = self._capture
+        capture.start(rate_hz, n)
+        try:
+            self.advance(drive_s)
+        finally:
+            capture.stop()
+        return FastLook.from_samples(capture.rate_hz, capture.samples())
 
     # -- time -----------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:

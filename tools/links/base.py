@@ -2,7 +2,8 @@
 
 ``DriveLink`` is everything a tuning session needs from a drive: identity, parameters by logical
 name (raw values; the profile converts), transactional apply, the 100 ms log by sequence number,
-the CiA 402 enable sequence and the test-run programs, and the advance of time. The session code
+the CiA 402 enable sequence and the test-run programs, the advance of time, and (where a drive
+can) a fast look at the servo band (``fast_look`` -> ``FastLook``). The session code
 is written once against it; ``CanopenLink`` implements it over CANopen SDO (issue 5), and a Modbus
 implementation can follow without a second copy of the session.
 """
@@ -10,11 +11,13 @@ implementation can follow without a second copy of the session.
 from __future__ import annotations
 
 import abc
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from numerics import spectrum
 from tools.errors import ToolsError
 from tools.profiles.profile import DriveProfile, ParamMap
 
@@ -55,6 +58,98 @@ class LogOverrun(LinkError):
 
 class ApplyError(LinkError):
     """A parameter set could not be applied (refused write, read-back mismatch)."""
+
+
+#: the fast look's dominant frequency ignores lines below this [Hz]: the test-run program's
+#: own ramps and plateaus (a few Hz at most) are not an oscillation
+FAST_LOOK_MIN_HZ = 5.0
+#: the fast look's torque ripple is the torque above this [Hz] (2nd-order Butterworth
+#: high-pass): well above the ramps' and the position loop's band, below any mechanical mode
+#: the plant family has (60 Hz and up)
+FAST_LOOK_RIPPLE_CUTOFF_HZ = 40.0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FastLook:
+    """A short look at the servo band: samples a drive captured at ``rate_hz``, all arrays of
+    one length, sample i at i / rate_hz after the look began (+ one sample period).
+
+    | field | unit | meaning |
+    |---|---|---|
+    | rate_hz | Hz | samples per second (the servo rate or an integer fraction of it) |
+    | vel_err_mm_s | mm/s | commanded minus actual (detected motor) velocity |
+    | torque_pct | % rated | torque command into the current loop (after filter, notches, limit) |
+    | cmd_vel_mm_s | mm/s | commanded velocity (the log's cmd_vel) |
+
+    The figures a tuner reads (numerics.spectrum has the definitions): ``vel_err_rms_mm_s``,
+    ``dominant_hz`` (strongest line of the mean-removed velocity error above
+    ``FAST_LOOK_MIN_HZ``, Hann window, log-parabolic interpolation; 0.0 = none),
+    ``torque_ripple_pct`` (RMS of the torque above ``FAST_LOOK_RIPPLE_CUTOFF_HZ``).
+    """
+
+    rate_hz: float
+    vel_err_mm_s: np.ndarray
+    torque_pct: np.ndarray
+    cmd_vel_mm_s: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.vel_err_mm_s)
+        if not (len(self.torque_pct) == len(self.cmd_vel_mm_s) == n):
+            raise ValueError("FastLook arrays must have one length")
+        if not self.rate_hz > 0:
+            raise ValueError(f"FastLook rate must be > 0 Hz (got {self.rate_hz})")
+
+    @classmethod
+    def from_samples(cls, rate_hz: float, samples: np.ndarray) -> "FastLook":
+        """From capture samples (``protocol.vendor.CAPTURE_DTYPE``), as float64 arrays."""
+        return cls(float(rate_hz), samples["vel_err_mm_s"].astype(np.float64),
+                   samples["torque_cmd_pct"].astype(np.float64),
+                   samples["cmd_vel_mm_s"].astype(np.float64))
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.vel_err_mm_s)
+
+    @property
+    def seconds(self) -> float:
+        """Length of the look [s]."""
+        return self.n_samples / self.rate_hz
+
+    @property
+    def vel_err_rms_mm_s(self) -> float:
+        """RMS of the velocity error [mm/s], its mean included."""
+        return spectrum.rms(self.vel_err_mm_s)
+
+    @property
+    def dominant_hz(self) -> float:
+        """Strongest line of the mean-removed velocity error above FAST_LOOK_MIN_HZ [Hz]."""
+        return self.dominant_frequency_hz(FAST_LOOK_MIN_HZ)
+
+    def dominant_frequency_hz(self, min_hz: float) -> float:
+        """As ``dominant_hz`` with another lower bound [Hz]."""
+        return spectrum.dominant_frequency_hz(self.vel_err_mm_s, self.rate_hz, min_hz)
+
+    @property
+    def torque_ripple_pct(self) -> float:
+        """RMS of the torque command above FAST_LOOK_RIPPLE_CUTOFF_HZ [% rated]."""
+        cutoff = min(FAST_LOOK_RIPPLE_CUTOFF_HZ, 0.25 * self.rate_hz)
+        return spectrum.highpass_rms(self.torque_pct, self.rate_hz, cutoff)
+
+
+def fast_look_plan(seconds: float, servo_rate_hz: float, capacity: int) -> tuple[int, int]:
+    """(rate [Hz], samples) of a capture of ``seconds``: the servo rate itself, or the highest
+    whole-Hz integer fraction of it whose samples fit ``capacity``. LinkError for a length
+    that is not positive."""
+    if not seconds > 0:
+        raise LinkError(f"a fast look needs a positive length (got {seconds!r} s)")
+    steps = seconds * servo_rate_hz
+    d = max(1, math.ceil(steps / capacity - 1e-9))
+    while True:
+        rate = servo_rate_hz / d
+        if abs(rate - round(rate)) < 1e-9 * rate and math.floor(steps / d + 1e-9) <= capacity:
+            break
+        d += 1
+    return int(round(rate)), max(1, int(math.floor(steps / d + 1e-9)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,6 +256,12 @@ class DriveLink(abc.ABC):
     def advance(self, seconds: float) -> None:
         """Let ``seconds`` of drive time pass (SYNC frames for a lockstep drive, else sleep)."""
         ...
+
+    def fast_look(self, seconds: float) -> FastLook | None:
+        """Let ``seconds`` of drive time pass as ``advance(seconds)`` does (the log keeps
+        flowing) while the drive captures its servo-band signals; None when the link or the
+        drive has no such capture (the default)."""
+        return None
 
     @abc.abstractmethod
     def check_alive(self) -> None:

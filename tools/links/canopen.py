@@ -18,9 +18,11 @@ from protocol.cobid import heartbeat_cobid, nmt_cobid, sync_cobid
 from protocol.errors import ProtocolError, SdoAbortError, SdoTimeoutError
 from protocol.od import DataType
 from protocol.sdo import SdoClient
-from protocol.vendor import LOG_EMPTY_SEQ, decode_records
+from protocol.vendor import (CAPTURE_INDEX, CAPTURE_SAMPLE_SIZE, LOG_EMPTY_SEQ, CaptureStatus,
+                             CaptureSub, decode_capture_samples, decode_records)
 from tools import interrupt
-from tools.links.base import ApplyError, DriveLink, DriveLost, Identity, LinkError, LogOverrun
+from tools.links.base import (ApplyError, DriveLink, DriveLost, FastLook, Identity, LinkError,
+                              LogOverrun, fast_look_plan)
 from tools.profiles.profile import DriveProfile, ParamMap
 
 def _seq(raw: int) -> int:
@@ -92,6 +94,7 @@ class CanopenLink(DriveLink):
         self._unsub_hb = self._port.subscribe(heartbeat_cobid(node_id), self._on_heartbeat)
         self._closed = False
         self.log_retries = 0              # log reads repeated after a broken transfer
+        self._no_capture = False          # the drive answered that it has no 0x2F31
 
     # -- frames -----------------------------------------------------------------------------
     def _record(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -309,6 +312,67 @@ class CanopenLink(DriveLink):
         self._write(tr["index"], tr["program_subindex"], self.program_number(program),
                     DataType.UNSIGNED8)
         self._write(0x6060, 0, int(tr["mode_of_operation"]), DataType.INTEGER8)
+
+    # -- the fast look ------------------------------------------------------------------------
+    def fast_look(self, seconds: float) -> FastLook | None:
+        """Start the drive's capture (0x2F31) by SDO, ``advance(seconds)`` (SYNCs in lockstep,
+        else wall time), wait for it to finish, upload the samples. None when the drive has no
+        such object (a drive of another family: abort 0x06020000 / 0x06090011), remembered
+        for the next call."""
+        if self._no_capture:
+            return None
+        C = CaptureSub
+        try:
+            servo_hz = self._read(CAPTURE_INDEX, C.SERVO_RATE_HZ, DataType.UNSIGNED32)
+            capacity = self._read(CAPTURE_INDEX, C.CAPACITY, DataType.UNSIGNED32)
+        except SdoAbortError as exc:
+            if exc.code in (0x06020000, 0x06090011):
+                self._no_capture = True
+                return None
+            raise LinkError(f"{self.description} refused the capture: abort 0x{exc.code:08X} "
+                            f"({exc.meaning})") from None
+        if self._lockstep:
+            cycles = max(1, int(round(seconds / self._cycle_s)))
+            seconds = cycles * self._cycle_s
+        rate_hz, n = fast_look_plan(seconds, float(servo_hz), int(capacity))
+        try:
+            self._write(CAPTURE_INDEX, C.CONTROL, 0, DataType.UNSIGNED8)
+            self._write(CAPTURE_INDEX, C.RATE_HZ, rate_hz, DataType.UNSIGNED32)
+            self._write(CAPTURE_INDEX, C.SAMPLE_COUNT, n, DataType.UNSIGNED32)
+            self._write(CAPTURE_INDEX, C.CONTROL, 1, DataType.UNSIGNED8)
+            self.advance(seconds)
+            self._wait_capture(n, seconds)
+            self._write(CAPTURE_INDEX, C.READ_OFFSET, 0, DataType.UNSIGNED32)
+            chunks, got = [], 0
+            while got < n:
+                data = self.upload_domain(CAPTURE_INDEX, C.DATA)
+                if not data:
+                    break
+                chunks.append(data)
+                got += len(data) // CAPTURE_SAMPLE_SIZE
+        except SdoAbortError as exc:
+            raise LinkError(f"{self.description} refused the capture: 0x{exc.index:04X}:"
+                            f"{exc.subindex:02X} abort 0x{exc.code:08X} ({exc.meaning})") from None
+        samples = decode_capture_samples(b"".join(chunks))
+        if len(samples) != n:
+            raise LinkError(f"{self.description}: the capture gave {len(samples)} samples, "
+                            f"{n} were asked for")
+        return FastLook.from_samples(float(servo_hz) / round(servo_hz / rate_hz), samples)
+
+    def _wait_capture(self, n: int, seconds: float) -> None:
+        """Until 0x2F31 shows DONE. In lockstep the drive answers the read after it has
+        simulated the SYNCs sent before it, so the first read shows DONE (no extra drive time
+        is spent here); a wall-clock drive may need a little more than ``seconds``."""
+        deadline = time.monotonic() + max(2.0, 0.5 * seconds)
+        while True:
+            status = self._read(CAPTURE_INDEX, CaptureSub.STATUS, DataType.UNSIGNED8)
+            if status == CaptureStatus.DONE:
+                return
+            if status != CaptureStatus.RECORDING or time.monotonic() > deadline:
+                recorded = self._read(CAPTURE_INDEX, CaptureSub.RECORDED, DataType.UNSIGNED32)
+                raise LinkError(f"{self.description}: the capture did not finish ({recorded} "
+                                f"of {n} samples, status {status})")
+            interrupt.sleep(0.01)
 
     # -- time -------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
