@@ -168,3 +168,23 @@ def test_cli_json_schema_progress_and_text(tmp_path):
     assert bad.returncode == 2 and "--budget" in bad.stderr and "Traceback" not in bad.stderr
     missing = _cli("--plant", str(tmp_path / "nope.toml"))
     assert missing.returncode == 2 and "no such plant file" in missing.stderr
+
+
+def test_notch_at_the_measured_resonance_lets_the_level_rise():
+    """drive_emulator/resonant_plant.toml: a 300 Hz mode the factory set (level 10) rings on.
+    The search measures the ring by its fast look (not from the plant file), adds a notch
+    there, and its best set (notch on, the highest level) beats every notch-off set, scored by
+    the test's own runs."""
+    plant = Plant.from_toml(ROOT / "drive_emulator/resonant_plant.toml")
+    space = Space(levels=(6, 10, 14), inertia_pct=(100.0,), pos_scales=(1.0,), vff_pct=(30.0,))
+    result = search(plant, program="steps", window_s=WINDOW_S, settle_s=SETTLE_S, report_s=0,
+                    seed=1, budget=12, space=space)
+    assert result.notch_measured_hz is not None
+    assert 0.85 * 300.0 <= result.notch_measured_hz <= 1.15 * 300.0
+    best = result.best
+    assert best.candidate.notch_hz == result.notch_measured_hz
+    assert best.params["notch1_hz"] == result.notch_measured_hz
+    f_vel, f_pos = _reference(plant, None)
+    for level in (6, 10, 14):
+        vel, pos = _reference(plant, _raw_set(level, 100.0, 1.0, 30.0))
+        assert result.best_objective < math.sqrt(vel / f_vel * pos / f_pos), level

@@ -12,8 +12,12 @@ The search runs over the parameter space the tuner uses:
 - gain set 2 follows set 1 as the tuner's eqs. 10-12 do: the factory set's set-2/set-1 ratios
   of position and velocity gain, SpdInt2 = spd_int2_ratio x SpdInt1, TrqFilt2 = TrqFilt1.
 
-A notch is not searched yet: only what a drive can measure may place it (a fast look at the servo
-rate), and that capability is not in this build; every set runs with the drive's notch off.
+- notch 1: off, or at the frequency a drive can measure: the dominant frequency of the servo-band
+  velocity error in a fast look (``DriveLink.fast_look``, the last ``FAST_LOOK_S`` of every
+  scored window) on the scored set that oscillates most (the highest servo-band RMS, if it is
+  above ``OSC_RMS_RATIO`` x the lowest 100 ms MAE_vel scored and its dominant line lies at or
+  above ``NOTCH_MIN_HZ``); never the plant file's resonance. Width and depth stay the factory set's (1/Q = 1, full depth); notch 2
+  stays off.
 
 **Scoring** (``score_set``). Each set is written to a fresh emulated drive (SimLink: the same
 physics, parameter resolution, range checks and supervision as the device) before the test-run
@@ -32,9 +36,13 @@ when the factory set faults, J = sqrt(MAE_vel x MAE_pos) in mm/s x mm, which ran
 2. a screen of the inertia setting at the factory level (0-4500 %, 8 values), and, if every one
    of them faults, at level 3, then at level 1;
 3. pattern search from the best so far: each dimension in turn (level, inertia, position scale,
-   feed-forward) tries one step up and down on its grid and keeps going while it improves; when
-   a whole round improves nothing the steps halve; it ends when steps of one improve nothing or
-   the budget is spent.
+   feed-forward, notch) tries one step up and down on its grid and keeps going while it
+   improves; when a whole round improves nothing the steps halve; it ends when steps of one
+   improve nothing or the budget is spent;
+4. the notch: if a scored set oscillated (see above) -- else after one probe, the best set four
+   levels higher -- the notch grid becomes (off, the measured frequency); a pattern search with
+   the notch held on starts from the best set with the notch, then one over every dimension
+   from the best set, with the budget left.
 Then the best set and the factory set are measured again on a report window of ``report_s``
 (100 s: the session's 1000-record window); those are the figures reported. A best set that
 faults on the longer window is replaced by the next best that does not.
@@ -65,7 +73,12 @@ POS_SCALES = (0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.0)
 VFF_GRID_PCT = (0.0, 30.0, 50.0, 70.0, 85.0, 100.0)
 SCREEN_INERTIA_PCT = (0.0, 50.0, 100.0, 200.0, 450.0, 1000.0, 2200.0, 4500.0)
 FALLBACK_LEVELS = (3, 1)
-DIMENSIONS = ("level", "inertia", "pos_scale", "vff")
+DIMENSIONS = ("level", "inertia", "pos_scale", "vff", "notch")
+NOTCH_OFF_HZ = 5000.0        # the drive's "off" frequency (drive_emulator/params.py, MINAS)
+FAST_LOOK_S = 0.5            # the fast look at the end of every scored window [s]
+OSC_RMS_RATIO = 3.0          # servo-band RMS this much above the calmest MAE_vel: oscillation
+NOTCH_MIN_HZ = 50.0          # a line below this is a loop or program effect, not a mode to notch
+PROBE_LEVELS = 4             # the probe for a resonance: the best set this many levels higher
 
 DEFAULT_BUDGET = 40
 DEFAULT_WINDOW_S = 26.0      # one forward stroke of the constant program (10 m at 400 mm/s) + dwell
@@ -86,10 +99,12 @@ class Candidate:
     inertia_pct: float
     pos_scale: float
     vff_pct: float
+    notch_hz: float = 0.0         # 0 = off
 
     def label(self) -> str:
         return (f"R {self.level}, inertia {self.inertia_pct:g} %, pos x{self.pos_scale:g}, "
-                f"vff {self.vff_pct:g} %")
+                f"vff {self.vff_pct:g} %" + (f", notch {self.notch_hz:.0f} Hz"
+                                             if self.notch_hz > 0 else ""))
 
 
 @dataclass(slots=True)
@@ -102,6 +117,8 @@ class Scored:
     fault: bool
     drive_s: float
     candidate: Candidate | None = None
+    look_rms_mm_s: float = math.nan      # fast look: servo-band velocity-error RMS [mm/s]
+    look_hz: float = 0.0                 # fast look: its dominant line [Hz] (0: none)
 
     def as_json(self) -> dict:
         return {"params": dict(self.params), "mae_vel": _num(self.mae_vel),
@@ -120,9 +137,10 @@ class Space:
     inertia_pct: tuple[float, ...] = INERTIA_GRID_PCT
     pos_scales: tuple[float, ...] = POS_SCALES
     vff_pct: tuple[float, ...] = VFF_GRID_PCT
+    notch_hz: tuple[float, ...] = (0.0,)       # (off,) until a resonance is measured
 
     def grids(self) -> tuple[tuple, ...]:
-        return (self.levels, self.inertia_pct, self.pos_scales, self.vff_pct)
+        return (self.levels, self.inertia_pct, self.pos_scales, self.vff_pct, self.notch_hz)
 
 
 @dataclass
@@ -177,7 +195,9 @@ class Scorer:
         }
         if "vel_ff_pct" in self.profile.params:
             out["vel_ff_pct"] = float(c.vff_pct)
-        for name in LOGICAL_PARAMS:            # the rest (the notches: off) as the factory set
+        if c.notch_hz > 0 and "notch1_hz" in self.profile.params:
+            out["notch1_hz"] = float(c.notch_hz)
+        for name in LOGICAL_PARAMS:            # the rest (notch 2, widths, depths): the factory's
             out.setdefault(name, f[name])
         return out
 
@@ -204,14 +224,20 @@ class Scorer:
                        params_raw=self.raw_of(params))
         t_end = self.settle_s + window_s
         fault = False
+        look = None
         try:
             link.start_program(self.program)
             link.enable()
             t = 0.0
+            t_look = t_end - min(FAST_LOOK_S, window_s)
             while t < t_end - 1e-9:
-                step = min(ADVANCE_CHUNK_S, t_end - t)
-                link.advance(step)
-                t += step
+                if t >= t_look - 1e-9:         # the last FAST_LOOK_S: a fast look, same physics
+                    look = link.fast_look(t_end - t)
+                    t = t_end
+                else:
+                    step = min(ADVANCE_CHUNK_S, t_look - t)
+                    link.advance(step)
+                    t += step
                 if state_name(link.statusword()) in FAULT_STATES:
                     fault = True
                     break
@@ -233,7 +259,10 @@ class Scorer:
         mae_vel, mae_pos = s["mae_vel"], s["mae_pos"]
         if not (math.isfinite(mae_vel) and math.isfinite(mae_pos)):
             return Scored(rounded, math.inf, math.inf, True, drive_s, candidate)
-        return Scored(rounded, float(mae_vel), float(mae_pos), False, drive_s, candidate)
+        rms, hz = ((look.vel_err_rms_mm_s, look.dominant_hz) if look is not None
+                   and look.n_samples > 16 else (math.nan, 0.0))
+        return Scored(rounded, float(mae_vel), float(mae_pos), False, drive_s, candidate,
+                      float(rms), float(hz))
 
 
 def objective(s: Scored, ref: Scored | None) -> float:
@@ -255,6 +284,7 @@ class OptimumResult:
     drive_s: float
     budget: int
     history: list[tuple[Candidate, float]]
+    notch_measured_hz: float | None = None
 
     def as_json(self) -> dict:
         return {"best": self.best.as_json(), "factory": self.factory.as_json(),
@@ -262,7 +292,9 @@ class OptimumResult:
                     "stiffness": self.best.candidate.level,
                     "inertia_ratio_pct": self.best.candidate.inertia_pct,
                     "pos_gain_scale": self.best.candidate.pos_scale,
-                    "vel_ff_pct": self.best.candidate.vff_pct},
+                    "vel_ff_pct": self.best.candidate.vff_pct,
+                    "notch1_hz": self.best.candidate.notch_hz or None},
+                "notch_measured_hz": self.notch_measured_hz,
                 "objective": _num(self.best_objective),
                 "sets_scored": self.sets_scored, "budget": self.budget,
                 "seconds": round(self.seconds, 3), "drive_time_s": round(self.drive_s, 1)}
@@ -291,7 +323,7 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
     space = space or Space()
     if not space.levels:
         space.levels = tuple(int(v) for v in scorer.table.levels)
-    grids = space.grids()
+    grids = list(space.grids())
     say = progress or (lambda line: None)
     cache: dict[tuple[int, ...], float] = {}
     scored: dict[tuple[int, ...], Scored] = {}
@@ -307,7 +339,8 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
 
     def cand(key: tuple[int, ...]) -> Candidate:
         return Candidate(int(grids[0][key[0]]), float(grids[1][key[1]]),
-                         float(grids[2][key[2]]), float(grids[3][key[3]]))
+                         float(grids[2][key[2]]), float(grids[3][key[3]]),
+                         float(grids[4][key[4]]))
 
     def evaluate(key: tuple[int, ...]) -> float:
         nonlocal count, best_key
@@ -338,23 +371,32 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
     for level in dict.fromkeys((f_level,) + tuple(_nearest(grids[0], v)
                                                   for v in FALLBACK_LEVELS)):
         for inertia in SCREEN_INERTIA_PCT:
-            evaluate((level, _nearest(grids[1], inertia), f_pos, f_vff))
+            evaluate((level, _nearest(grids[1], inertia), f_pos, f_vff, 0))
         if best_key is not None and math.isfinite(cache[best_key]):
             break
-    # 3. pattern search from the best so far
-    if best_key is not None and math.isfinite(cache[best_key]):
+
+    def feasible() -> bool:
+        return best_key is not None and math.isfinite(cache[best_key])
+
+    def pattern_search(start: tuple[int, ...], frozen: tuple[int, ...] = ()) -> None:
+        """3. from ``start`` (dimensions ``frozen`` held), moving to each better set, until
+        steps of one improve nothing or the budget ends."""
+        cur = start
+        evaluate(cur)
         steps = [max(1, len(g) // 4) for g in grids]
         while count < budget:
             improved = False
             for d in range(len(grids)):
+                if d in frozen:
+                    continue
                 for direction in (1, -1):
                     while count < budget:
-                        key = list(best_key)
+                        key = list(cur)
                         key[d] += direction * steps[d]
                         if not 0 <= key[d] < len(grids[d]):
                             break
-                        before = cache[best_key]
-                        if evaluate(tuple(key)) < before:
+                        if evaluate(tuple(key)) < cache[cur]:
+                            cur = tuple(key)
                             improved = True
                             continue        # keep going in this direction
                         break
@@ -362,6 +404,39 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
                 if all(s == 1 for s in steps):
                     break
                 steps = [max(1, s // 2) for s in steps]
+
+    def measured_notch_hz() -> float | None:
+        """The dominant line of the scored set that oscillates most (module docstring)."""
+        looks = [sc for sc in list(scored.values()) + [factory]
+                 if not sc.fault and math.isfinite(sc.look_rms_mm_s)]
+        if not looks:
+            return None
+        calm = min(sc.mae_vel for sc in looks)
+        worst = max(looks, key=lambda sc: sc.look_rms_mm_s)
+        if worst.look_rms_mm_s > OSC_RMS_RATIO * calm and worst.look_hz >= NOTCH_MIN_HZ:
+            return worst.look_hz
+        return None
+
+    if feasible():
+        pattern_search(best_key)
+    # 4. the notch at a measured resonance (a probe four levels up when nothing oscillated yet)
+    notch_hz = None
+    if feasible() and "notch1_hz" in scorer.profile.params and len(grids[4]) == 1:
+        notch_hz = measured_notch_hz()
+        if notch_hz is None and count < budget:
+            probe = list(best_key)
+            probe[0] = min(len(grids[0]) - 1, probe[0] + PROBE_LEVELS)
+            evaluate(tuple(probe))
+            notch_hz = measured_notch_hz()
+        if notch_hz is not None:
+            spec_hz = scorer.profile.params["notch1_hz"]
+            notch_hz = float(spec_hz.to_eng(spec_hz.to_raw(notch_hz)))
+            say(f"optimum: a resonance measured at {notch_hz:.0f} Hz (fast look): notch 1 "
+                "joins the search")
+            grids[4] = (0.0, notch_hz)
+            # the notch lets the levels go higher: search with it held on, then everything
+            pattern_search(tuple(best_key[:4]) + (1,), frozen=(4,))
+            pattern_search(best_key)
 
     # the report: best (the next best if it faults on the longer window) and factory
     ranked = sorted((k for k in cache if math.isfinite(cache[k])), key=lambda k: cache[k])
@@ -385,4 +460,4 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
         best, best_j = factory_r, objective(factory, ref)
     return OptimumResult(best=best, factory=factory_r, best_objective=best_j, sets_scored=count,
                          seconds=time.monotonic() - t0, drive_s=scorer.drive_s, budget=budget,
-                         history=history)
+                         history=history, notch_measured_hz=notch_hz)
