@@ -18,9 +18,9 @@ def register(sub) -> None:
             "For each plant of the seeded family (`servotune plants`): the shipped tuning "
             "session over an in-process emulated drive from the factory set, and the optimum "
             "search on the same plant. One row per plant (MAE_vel [mm/s] and MAE_pos [mm] "
-            "before / after / optimum, inertia estimate against the truth [%%], fault, drive "
-            "time [s]) and the summary counts (faults, worse, improved >= 30 %%, inertia within "
-            "10 %%, within 1.3x / 1.5x of the optimum); definitions in docs/tuner.md. Progress "
+            "before / after / optimum, inertia estimate against the truth [%], fault, drive "
+            "time [s]) and the summary counts (faults, worse, improved >= 30 %, inertia within "
+            "10 %, within 1.3x / 1.5x of the optimum); definitions in docs/tuner.md. Progress "
             "on stderr."),
     )
     p.add_argument("--plants", type=int, default=30, metavar="N",

@@ -49,8 +49,8 @@ def register(sub) -> None:
         help="search the best parameter set for a plant on the emulated axis (offline tuning)",
         description=(
             "Search the parameter space the tuner uses (stiffness level, inertia ratio setting "
-            "[%%], position-gain scale over the table's position gain, velocity feed-forward "
-            "[%%]) for the set with the lowest objective J = sqrt(MAE_vel/MAE_vel_factory x "
+            "[%], position-gain scale over the table's position gain, velocity feed-forward "
+            "[%]) for the set with the lowest objective J = sqrt(MAE_vel/MAE_vel_factory x "
             "MAE_pos/MAE_pos_factory) on the emulated axis running a test-run program; a set "
             "that faults the drive is infeasible. Progress on stderr; the best and the factory "
             "sets as a table (or --json)."),

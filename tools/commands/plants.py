@@ -18,9 +18,9 @@ def register(sub) -> None:
         help="write a seeded family of emulated plants (plant files) across the tuner's envelope",
         description=(
             "Write N plant files of the seeded plant family that `servotune evaluate` tunes "
-            "(inertia ratio 0-3000 %%, resonance none or 60-600 Hz with damping 0.005-0.1, "
-            "Coulomb friction up to 8 %% rated, viscous friction, noise up to 2 %% rated, "
-            "friction bumps up to 25 %% rated, cogging). Member 0 is the default plant. Each "
+            "(inertia ratio 0-3000 %, resonance none or 60-600 Hz with damping 0.005-0.1, "
+            "Coulomb friction up to 8 % rated, viscous friction, noise up to 2 % rated, "
+            "friction bumps up to 25 % rated, cogging). Member 0 is the default plant. Each "
             "file runs as `servotune emulate --plant FILE`."),
     )
     p.add_argument("--n", type=int, default=30, metavar="N",
