@@ -126,3 +126,19 @@ def test_demo_json_reports_inertia_estimate_and_drive_time(tmp_path, capsys):
     assert "inertia_estimate_pct" in s and s["inertia_estimate_pct"] is not None
     # one 50-record window (5 s) and the validation window at least, in whole polls
     assert 10.0 <= s["drive_time_s"] <= 120.0
+
+
+def test_method_is_passed_to_the_session_where_it_has_one():
+    import dataclasses
+
+    from tools.emulated.evaluation import _session_options
+    from tools.session.loop import SessionOptions
+
+    if "method" in {f.name for f in dataclasses.fields(SessionOptions)}:
+        assert _session_options("constant", "paper", None).method == "paper"
+        assert _session_options("constant", None, None).method == SessionOptions().method
+    else:
+        with pytest.raises(ValueError, match="--method"):
+            _session_options("constant", "paper", None)
+    opts = _session_options("variable", None, 3, 200)
+    assert (opts.program, opts.max_windows, opts.window) == ("variable", 3, 200)
