@@ -48,7 +48,7 @@ def register(sub) -> None:
 def json_doc(res: dict) -> dict:
     keys = ("name", "before", "after", "optimum", "inertia_estimate_pct",
             "true_inertia_ratio_pct", "fault", "drive_time_s")
-    extra = ("start_set_faulted", "status", "windows", "noise", "worse", "improved_30pct",
+    extra = ("after_measured", "restored_start", "start_set_faulted", "status", "windows", "noise", "worse", "improved_30pct",
              "inertia_within_10pct", "within_optimum", "ratio_after_before",
              "ratio_after_optimum", "optimum_params", "optimum_sets_scored")
     return {"seed": res["seed"],

@@ -16,6 +16,9 @@ factory set, as ``tools.emulated.evaluate.run_sim_session`` runs it) and the opt
   split-half difference of the before window (|first half - second half| of the 1000 records);
   ``noise_source`` says which; a session with no validation window (no ``after``) is worse when
   it faulted and not otherwise counted;
+- ``after``: the validation window's figures on the set the session left on the drive; where the
+  session restored the start set (status ``restored_start``), that set is the start set and
+  ``after`` is the before window's figures (``after_measured`` keeps the rejected set's);
 - ``improved_30pct``: after <= 0.7 x before in MAE_vel or in MAE_pos;
 - ``inertia_within_10pct``: |estimate / true - 1| <= 0.10; for a true ratio of 0 %: |estimate -
   true| <= 10 percentage points (10 % of the rotor inertia);
@@ -142,7 +145,11 @@ def evaluate_plant(name: str, plant: Plant, *, program: str = "constant",
                                  window=window)
     t_session = time.monotonic() - t0
     opt = search(plant, program=program, budget=budget, **(optimum_kw or {}))
-    before, after = _pair(result.get("before")), _pair(result.get("after"))
+    before, after_measured = _pair(result.get("before")), _pair(result.get("after"))
+    # A session that restored the start set left the start set on the drive: its final errors
+    # are the start set's (the before window), whatever the rejected set measured.
+    restored = result.get("status") == "restored_start"
+    after = dict(before) if restored else after_measured
     optimum = {"mae_vel": _num(opt.best.mae_vel), "mae_pos": _num(opt.best.mae_pos)}
     fault, start_faulted = session_fault(result)
     noise = (result.get("product") or {}).get("noise")
@@ -175,6 +182,8 @@ def evaluate_plant(name: str, plant: Plant, *, program: str = "constant",
         "name": name,
         "before": before,
         "after": after,
+        "after_measured": after_measured,
+        "restored_start": restored,
         "optimum": optimum,
         "ratio_after_before": {k: _ratio(after[k], before[k]) for k in ("mae_vel", "mae_pos")},
         "ratio_after_optimum": {k: _ratio(after[k], optimum[k]) for k in ("mae_vel", "mae_pos")},
