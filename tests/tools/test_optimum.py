@@ -67,6 +67,12 @@ def _reference(plant: Plant, raw: dict[int, int] | None, seed: int = 1):
             float(np.mean(np.abs(cols["cmd_pos_mm"] - cols["act_pos_mm"]))))
 
 
+def _j(vel: float, pos: float, f_vel: float, f_pos: float) -> float:
+    """The documented objective: the worse normalised error, the better one as tie-breaker."""
+    rv, rp = vel / f_vel, pos / f_pos
+    return max(rv, rp) + 1e-3 * min(rv, rp)
+
+
 def test_score_is_the_window_metric_of_an_independent_run():
     sc = Scorer(RIGID_LIGHT, program="steps", window_s=WINDOW_S, settle_s=SETTLE_S, seed=1)
     for c in (Candidate(12, 100.0, 2.0, 70.0), Candidate(6, 0.0, 1.0, 30.0)):
@@ -79,8 +85,9 @@ def test_score_is_the_window_metric_of_an_independent_run():
 
 
 def test_search_beats_or_equals_every_set_of_an_exhaustive_grid():
-    """A rigid light plant: the best set sits at a high level; a small exhaustive grid, scored by
-    the test's own runs, holds no set better than the search's best."""
+    """A rigid light plant on short moves: the lag v (1 - vff) / Kp dominates both errors, so the
+    best sets run full velocity feed-forward; a small exhaustive grid, scored by the test's own
+    runs, holds no set better than the search's best."""
     f_vel, f_pos = _reference(RIGID_LIGHT, None)
     grid = []
     for level in (8, 12, 16, 20):
@@ -89,16 +96,16 @@ def test_search_beats_or_equals_every_set_of_an_exhaustive_grid():
                 for vff in (30.0, 100.0):
                     ref = _reference(RIGID_LIGHT, _raw_set(level, inertia, scale, vff))
                     if ref is not None:
-                        grid.append((math.sqrt(ref[0] / f_vel * ref[1] / f_pos), level))
-    grid_best, grid_level = min(grid)
+                        grid.append((_j(ref[0], ref[1], f_vel, f_pos), vff))
+    grid_best, grid_vff = min(grid)
     result = search(RIGID_LIGHT, program="steps", window_s=WINDOW_S, settle_s=SETTLE_S,
                     report_s=0, seed=1, budget=40)
     assert result.sets_scored <= 40
     assert not result.best.fault
     assert result.best_objective <= grid_best
-    j = math.sqrt(result.best.mae_vel / f_vel * result.best.mae_pos / f_pos)
+    j = _j(result.best.mae_vel, result.best.mae_pos, f_vel, f_pos)
     assert j == pytest.approx(result.best_objective, rel=1e-9)
-    assert grid_level >= 12 and result.best.params["stiffness"] >= 8   # high, not the factory 10's
+    assert grid_vff == 100.0 and result.best.params["vel_ff_pct"] >= 85.0
 
 
 def test_a_set_that_faults_is_infeasible_and_never_the_best():
@@ -157,8 +164,8 @@ def test_cli_json_schema_progress_and_text(tmp_path):
         assert {"stiffness", "inertia_ratio_pct", "pos_gain1", "spd_gain1",
                 "vel_ff_pct"} <= set(doc[part]["params"])
     assert doc["sets_scored"] == 5 and doc["seed"] == RIGID_LIGHT.disturbance.seed
-    assert doc["best"]["mae_vel"] * doc["best"]["mae_pos"] <= \
-        doc["factory"]["mae_vel"] * doc["factory"]["mae_pos"]
+    b, f = doc["best"], doc["factory"]
+    assert _j(b["mae_vel"], b["mae_pos"], f["mae_vel"], f["mae_pos"]) <= 1.001 + 1e-12
     assert doc["factory"]["params"]["stiffness"] == 10
     text = _cli(*common, "--seed", "4")
     assert text.returncode == 0, text.stderr
@@ -187,4 +194,4 @@ def test_notch_at_the_measured_resonance_lets_the_level_rise():
     f_vel, f_pos = _reference(plant, None)
     for level in (6, 10, 14):
         vel, pos = _reference(plant, _raw_set(level, 100.0, 1.0, 30.0))
-        assert result.best_objective < math.sqrt(vel / f_vel * pos / f_pos), level
+        assert result.best_objective < _j(vel, pos, f_vel, f_pos), level

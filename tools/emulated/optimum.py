@@ -14,9 +14,10 @@ The search runs over the parameter space the tuner uses:
 
 - notch 1: off, or at the frequency a drive can measure: the dominant frequency of the servo-band
   velocity error in a fast look (``DriveLink.fast_look``, the last ``FAST_LOOK_S`` of every
-  scored window) on the scored set that oscillates most (the highest servo-band RMS, if it is
-  above ``OSC_RMS_RATIO`` x the lowest 100 ms MAE_vel scored and its dominant line lies at or
-  above ``NOTCH_MIN_HZ``); never the plant file's resonance. Width and depth stay the factory set's (1/Q = 1, full depth); notch 2
+  scored window) on the scored set that rings most (the highest servo-band RMS, if it is above
+  ``OSC_RMS_RATIO`` x the lowest 100 ms MAE_vel scored or above ``RING_SPEED_FRACTION`` x the
+  commanded peak speed, and its dominant line lies at or above ``NOTCH_MIN_HZ``); never the
+  plant file's resonance. Width and depth stay the factory set's (1/Q = 1, full depth); notch 2
   stays off.
 
 **Scoring** (``score_set``). Each set is written to a fresh emulated drive (SimLink: the same
@@ -27,14 +28,18 @@ discarded) the next ``window_s`` of 100 ms records give MAE_vel and MAE_pos by t
 (following error, over-speed) is infeasible. Every set of one search runs with the same noise
 seed (common random numbers), so two sets differ by their parameters, not by their noise draw.
 
-**Objective** (lower is better): J = sqrt((MAE_vel / MAE_vel,f) x (MAE_pos / MAE_pos,f)), the
-geometric mean of both errors normalised by the factory set's (J = 1: as good as the factory;
-when the factory set faults, J = sqrt(MAE_vel x MAE_pos) in mm/s x mm, which ranks the same).
+**Objective** (lower is better): with r_vel = MAE_vel / MAE_vel,ref and r_pos = MAE_pos /
+MAE_pos,ref, J = max(r_vel, r_pos) + TIE_WEIGHT x min(r_vel, r_pos): the worse of the two errors
+normalised by the reference set's, the better one only breaking ties. The reference is the
+factory set (J = 1.001: as good as the factory), or where that faults the first feasible set
+scored. A geometric mean of the two was tried first and rejected: with feed-forward in the space
+MAE_pos falls to a few um, and the mean then bought that with a MAE_vel worse than the factory
+set's (5.0 against 4.2 mm/s on one plant of seed 1).
 
 **Search** (deterministic for a plant, program and seed; at most ``budget`` sets scored):
 1. the factory set;
 2. a screen of the inertia setting at the factory level (0-4500 %, 8 values), and, if every one
-   of them faults, at level 3, then at level 1;
+   of them faults or the best of them rings, at level 3, then at level 1;
 3. pattern search from the best so far: each dimension in turn (level, inertia, position scale,
    feed-forward, notch) tries one step up and down on its grid and keeps going while it
    improves; when a whole round improves nothing the steps halve; it ends when steps of one
@@ -79,6 +84,8 @@ FAST_LOOK_S = 0.5            # the fast look at the end of every scored window [
 OSC_RMS_RATIO = 3.0          # servo-band RMS this much above the calmest MAE_vel: oscillation
 NOTCH_MIN_HZ = 50.0          # a line below this is a loop or program effect, not a mode to notch
 PROBE_LEVELS = 4             # the probe for a resonance: the best set this many levels higher
+RING_SPEED_FRACTION = 0.25   # servo-band RMS above this x the commanded peak speed: a ring
+TIE_WEIGHT = 1e-3            # the objective's weight of the better normalised error
 
 DEFAULT_BUDGET = 40
 DEFAULT_WINDOW_S = 26.0      # one forward stroke of the constant program (10 m at 400 mm/s) + dwell
@@ -119,6 +126,15 @@ class Scored:
     candidate: Candidate | None = None
     look_rms_mm_s: float = math.nan      # fast look: servo-band velocity-error RMS [mm/s]
     look_hz: float = 0.0                 # fast look: its dominant line [Hz] (0: none)
+    cmd_peak_mm_s: float = math.nan      # the window's peak |commanded velocity| [mm/s]
+
+    def rings(self, calm_mm_s: float = math.inf) -> bool:
+        """A servo-band ring: a dominant line at or above NOTCH_MIN_HZ with an RMS above
+        OSC_RMS_RATIO x ``calm_mm_s`` or above RING_SPEED_FRACTION x the commanded peak."""
+        if self.fault or not math.isfinite(self.look_rms_mm_s) or self.look_hz < NOTCH_MIN_HZ:
+            return False
+        return (self.look_rms_mm_s > OSC_RMS_RATIO * calm_mm_s
+                or self.look_rms_mm_s > RING_SPEED_FRACTION * self.cmd_peak_mm_s)
 
     def as_json(self) -> dict:
         return {"params": dict(self.params), "mae_vel": _num(self.mae_vel),
@@ -261,17 +277,21 @@ class Scorer:
             return Scored(rounded, math.inf, math.inf, True, drive_s, candidate)
         rms, hz = ((look.vel_err_rms_mm_s, look.dominant_hz) if look is not None
                    and look.n_samples > 16 else (math.nan, 0.0))
+        peak = float(np.max(np.abs(cols["cmd_vel_mm_s"]))) if len(cols["seq"]) else math.nan
         return Scored(rounded, float(mae_vel), float(mae_pos), False, drive_s, candidate,
-                      float(rms), float(hz))
+                      float(rms), float(hz), peak)
 
 
 def objective(s: Scored, ref: Scored | None) -> float:
-    """J of the module docstring (inf for a fault)."""
+    """J of the module docstring (inf for a fault): the worse of the two errors normalised by
+    the reference set's, the better one as a tie-breaker (weight TIE_WEIGHT)."""
     if s.fault:
         return math.inf
-    if ref is not None and not ref.fault and ref.mae_vel > 0 and ref.mae_pos > 0:
-        return math.sqrt((s.mae_vel / ref.mae_vel) * (s.mae_pos / ref.mae_pos))
-    return math.sqrt(s.mae_vel * s.mae_pos)
+    if ref is None or ref.fault:
+        ref = s
+    rv = s.mae_vel / max(ref.mae_vel, 1e-12)
+    rp = s.mae_pos / max(ref.mae_pos, 1e-12)
+    return max(rv, rp) + TIE_WEIGHT * min(rv, rp)
 
 
 @dataclass
@@ -330,7 +350,7 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
     history: list[tuple[Candidate, float]] = []
 
     factory = scorer.score(scorer.factory)
-    ref = factory if not factory.fault else None
+    ref = factory if not factory.fault else None      # else: the first feasible set scored
     count = 1
     say(f"optimum: 1/{budget} sets, factory set " + (
         "faults" if factory.fault else
@@ -343,13 +363,15 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
                          float(grids[4][key[4]]))
 
     def evaluate(key: tuple[int, ...]) -> float:
-        nonlocal count, best_key
+        nonlocal count, best_key, ref
         if key in cache:
             return cache[key]
         if count >= budget:
             return math.inf
         c = cand(key)
         s = scorer.score(scorer.params_of(c), candidate=c)
+        if ref is None and not s.fault:
+            ref = s
         j = objective(s, ref)
         count += 1
         cache[key], scored[key] = j, s
@@ -372,8 +394,9 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
                                                   for v in FALLBACK_LEVELS)):
         for inertia in SCREEN_INERTIA_PCT:
             evaluate((level, _nearest(grids[1], inertia), f_pos, f_vff, 0))
-        if best_key is not None and math.isfinite(cache[best_key]):
-            break
+        if best_key is not None and math.isfinite(cache[best_key]) \
+                and not scored[best_key].rings():
+            break                      # a calm feasible set: no lower screen needed
 
     def feasible() -> bool:
         return best_key is not None and math.isfinite(cache[best_key])
@@ -413,9 +436,7 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
             return None
         calm = min(sc.mae_vel for sc in looks)
         worst = max(looks, key=lambda sc: sc.look_rms_mm_s)
-        if worst.look_rms_mm_s > OSC_RMS_RATIO * calm and worst.look_hz >= NOTCH_MIN_HZ:
-            return worst.look_hz
-        return None
+        return worst.look_hz if worst.rings(calm) else None
 
     if feasible():
         pattern_search(best_key)
@@ -454,8 +475,8 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
         factory_r = factory
         if ranked:
             best, best_j = scored[ranked[0]], cache[ranked[0]]
-    if best is None or (not factory_r.fault and factory_r.mae_vel * factory_r.mae_pos
-                        <= best.mae_vel * best.mae_pos):
+    if best is None or (not factory_r.fault
+                        and objective(factory_r, factory_r) <= objective(best, factory_r)):
         # nothing beat the factory set (or every set faulted): the factory set is the best
         best, best_j = factory_r, objective(factory, ref)
     return OptimumResult(best=best, factory=factory_r, best_objective=best_j, sets_scored=count,
