@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
-from tools.emulated.plantfile import load_plant
+from tools.emulated.plantfile import load_plant, plant_seed
 from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
                                  options_from_args)
 
@@ -44,7 +44,9 @@ def register(sub) -> None:
     p.add_argument("--plant", type=Path,
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
                         "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
-    p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="emulator noise seed (default: the plant file's [disturbance] seed; "
+                        "the built-in plant's is 1); the report says which seed was used")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
@@ -59,14 +61,16 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
     channel = f"servotune-demo-{uuid.uuid4().hex[:8]}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
-    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed)
+    seed, source = plant_seed(plant, args.seed)
+    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=seed)
     emulator.start()
     try:
         options = options_from_args(args, name, SCENARIOS[name])
         return run_canopen_session(
             master_bus, 1, profile, options, out / name, interface_desc=f"virtual:{channel}",
             lockstep=True, trace_format=args.trace_format, quiet=args.quiet or args.json,
-            true_inertia_ratio_pct=plant.load.inertia_ratio_pct)
+            true_inertia_ratio_pct=plant.load.inertia_ratio_pct,
+            facts={"seed": seed, "seed_source": source})
     finally:
         emulator.stop()
         master_bus.shutdown()
@@ -129,11 +133,13 @@ def run_identify(args) -> int:
             print(f"[identify] {line}", file=sys.stderr, flush=True)
 
     plant = zhao_plant(args.plant)
+    seed, seed_source = plant_seed(plant, args.seed)
+    progress(f"noise seed {seed} ({seed_source})")
     datasheet, settings = default_datasheet()
     try:
         # 1. the drive on the bench (no load): sweep over CANopen
         channel, drive_bus, master_bus = _virtual_pair()
-        emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed)
+        emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=seed)
         emulator.start()
         link = CanopenLink(master_bus, 1, DriveProfile.default(),
                            interface_desc=f"virtual:{channel}", lockstep=True)
@@ -154,7 +160,7 @@ def run_identify(args) -> int:
         progress(f"mounting the load: {load * 1e3:.2f}e-3 kg m^2 on the shaft")
         channel, drive_bus, master_bus = _virtual_pair()
         emulator = DriveEmulator(drive_bus, node_id=1, plant=with_load(plant, load),
-                                 timing="sync", seed=args.seed + 1)
+                                 timing="sync", seed=seed + 1)
         emulator.start()
         try:
             val = validate_job(master_bus, 1, out, gains_from_document(gains),
@@ -170,6 +176,8 @@ def run_identify(args) -> int:
         raise JobError(f"scenario identify: {exc}") from None
     doc = {
         "scenario": "identify",
+        "seed": seed,
+        "seed_source": seed_source,
         "fit.max_amp_err_db": ident["fit"]["max_amp_err_db"],
         "fit.max_phase_err_deg": ident["fit"]["max_phase_err_deg"],
         "gains.kp": gains["gains"]["kp"],

@@ -17,7 +17,7 @@ from pathlib import Path
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
 from tools.commands.busargs import add_bus_arguments, open_bus
-from tools.emulated.plantfile import load_plant
+from tools.emulated.plantfile import load_plant, plant_seed
 from tools.errors import JobError, UserError
 
 # drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
@@ -45,7 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="drive parameter JSON file: read at start-up, written by 0x1010 save")
     p.add_argument("--timing", choices=TIMING_MODES, default="realtime",
                    help="simulation timing (default realtime)")
-    p.add_argument("--seed", type=int, default=1, help="random seed of the disturbances")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed of the disturbances (default: the plant file's "
+                        "[disturbance] seed; the built-in plant's is 1)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="realtime timing: simulated seconds per wall-clock second "
                         "(default 1 = real time; e.g. 20 for a faster test bench)")
@@ -66,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bitrate is not None and args.bitrate <= 0:
         raise UserError(f"--bitrate must be > 0 (got {args.bitrate})")
     plant = load_plant(args.plant) if args.plant is not None else Plant.default()
+    seed, seed_source = plant_seed(plant, args.seed)
     if args.params is not None and not args.params.parent.is_dir():
         raise UserError(f"{args.params.parent}: no such folder for the params file")
     modbus_addr = None
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             emulator = DriveEmulator(bus, node_id=node_id, plant=plant, timing=args.timing,
-                                     seed=args.seed, params_file=args.params,
+                                     seed=seed, params_file=args.params,
                                      speed=args.speed)
         except DeviceConfigError as exc:
             raise UserError(str(exc)) from None
@@ -104,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"servotune emulate: node {node_id} on {args.interface}:{args.channel}, "
                   f"timing {args.timing}"
                   + (f" x{args.speed:g}" if args.timing == "realtime" and args.speed != 1 else "")
-                  + f", seed {args.seed}"
+                  + f", seed {seed} ({seed_source})"
                   + (f", params {args.params}" if args.params else "")
                   + (f", Modbus TCP {modbus.host}:{modbus.port} unit {node_id}" if modbus else "")
                   + " (Ctrl-C to stop)", flush=True)

@@ -1,7 +1,12 @@
-"""A plant TOML file named on the command line (`emulate --plant`, `demo --plant`).
+"""A plant TOML file named on the command line (`emulate --plant`, `demo --plant`), and the
+noise seed a command runs it with.
 
 The plant's own checks (drive_emulator.plant.PlantError) name the key but not the file; every
 mistake here is one line that names the file once and then what is wrong in it.
+
+The seed: a plant file's ``[disturbance] seed`` is the plant's own (the built-in plants have
+one too); ``--seed`` overrides it. ``plant_seed`` says which was used and where it came from,
+so the report can say it.
 """
 
 from __future__ import annotations
@@ -36,3 +41,16 @@ def load_plant(path: Path) -> Plant:
         return Plant.from_dict(data)
     except PlantError as exc:
         raise UserError(f"{path}: {exc}") from None
+
+
+#: where a run's noise seed came from (reports and JSON say it)
+SEED_FROM_PLANT = "plant file"
+SEED_FROM_OPTION = "--seed"
+
+
+def plant_seed(plant: Plant, option: int | None) -> tuple[int, str]:
+    """(seed, source): ``option`` (a --seed given on the command line) if not None, else the
+    plant's ``[disturbance] seed``."""
+    if option is not None:
+        return int(option), SEED_FROM_OPTION
+    return int(plant.disturbance.seed), SEED_FROM_PLANT

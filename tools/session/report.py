@@ -102,7 +102,9 @@ def summary_lines(result: dict) -> list[str]:
     lines = [
         f"scenario {result['name']} (test-run program {result['program']}): "
         f"{result['windows']} windows, status {result['status']}, "
-        f"lost records {result['lost_records']}, {result['seconds']:.1f} s",
+        f"lost records {result['lost_records']}, {result['seconds']:.1f} s"
+        + (f", noise seed {result['seed']} ({result['seed_source']})"
+           if result.get("seed") is not None else ""),
     ]
     if result.get("error"):
         lines.append(f"note: {result['error']}")

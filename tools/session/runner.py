@@ -51,19 +51,22 @@ class _PendingTrace(can.Listener):
 
 
 def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None,
-                    done_with_drive=lambda: None) -> dict:
+                    done_with_drive=lambda: None, facts: dict | None = None) -> dict:
     """session.run(), ``done_with_drive()``, then report.md and the plots; an interrupted
-    session reports too."""
+    session reports too. ``facts``: what the caller knows of the drive that the session cannot
+    read (an emulator's noise seed and its source), added to the record before the report."""
     try:
         result = session.run()
     except (KeyboardInterrupt, SessionError):
         done_with_drive()
         if session.result is not None:       # rolled back: say so in report.md
             session.result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+            session.result.update(facts or {})
             write_report(session, session.result)
         raise
     done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+    result.update(facts or {})
     write_report(session, result)
     return result
 
@@ -83,8 +86,10 @@ def run_canopen_session(
     sdo_timeout_s: float = 0.5,
     heartbeat_timeout_s: float = 1.0,
     stream=None,
+    facts: dict | None = None,
 ) -> dict:
-    """One whole session on ``bus``; returns the scenario record (the JSON schema's entry)."""
+    """One whole session on ``bus``; returns the scenario record (the JSON schema's entry),
+    with ``facts`` (see ``_run_and_report``) in it."""
     stream = stream or sys.stderr
     trace = _PendingTrace()     # the folder and the trace file only once the drive answered
 
@@ -102,7 +107,7 @@ def run_canopen_session(
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
         session = TuningSession(link, profile, options, out_dir, progress=progress)
-        result = _run_and_report(session, true_inertia_ratio_pct)
+        result = _run_and_report(session, true_inertia_ratio_pct, facts=facts)
         return result
     finally:
         try:
