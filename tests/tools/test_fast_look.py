@@ -146,3 +146,22 @@ def test_modbus_link_has_no_fast_look():
 def test_fast_look_record_refuses_arrays_of_different_lengths():
     with pytest.raises(ValueError):
         FastLook(2000.0, np.zeros(3), np.zeros(2), np.zeros(3))
+
+
+def test_fast_look_over_canopen_against_a_wall_clock_drive(emulated_drive):
+    """Not lockstep: the link asks for seconds x servo rate samples, waits that long on the
+    wall clock (as ``advance`` does) and then for the drive's DONE. The drive runs 10 times
+    faster than real time here, so it is done before the wait is over."""
+    drive = emulated_drive("fastlook-rt", node_id=1, timing="realtime", speed=10.0,
+                           plant=RESONANT)
+    link = CanopenLink(drive.bus(), 1, DriveProfile.default(), lockstep=False,
+                       interface_desc=f"virtual:{drive.channel}")
+    link.connect()
+    try:
+        link.start_program("constant")
+        link.enable()
+        look = link.fast_look(0.2)
+    finally:
+        link.close()
+    assert look.rate_hz == 2000.0 and look.n_samples == 400
+    assert np.all(np.isfinite(look.vel_err_mm_s)) and look.vel_err_rms_mm_s > 0.0
