@@ -229,7 +229,12 @@ def test_register_map_lists_every_tuning_parameter_as_one_rw_holding_register():
 def test_register_map_parameters_are_one_contiguous_block_from_address_0():
     addresses = [RegisterMap().find(Table.HOLDING, s.index, 0).address
                  for s in PARAMETERS + (MAX_TORQUE_SPEC,)]
-    assert addresses == list(range(len(PARAMETERS) + 1))
+    assert sorted(addresses) == list(range(len(PARAMETERS) + 1))
+    # the notch filters (issue 13) follow 0x6072 (address 14): the addresses a Modbus client
+    # knew before them stay where they were
+    old = [s for s in PARAMETERS if not 0x3201 <= s.index <= 0x3206] + [MAX_TORQUE_SPEC]
+    assert [RegisterMap().find(Table.HOLDING, s.index, 0).address for s in old] == \
+        list(range(15))
 
 
 def test_fake_drive_discard_restores_the_active_parameter():
