@@ -159,3 +159,32 @@ def test_bad_params_file_is_refused_at_start_with_the_key_named(tmp_path):
             DriveEmulator(bus, params_file=path)
     finally:
         bus.shutdown()
+
+
+def test_notch_filters_stage_commit_save_restart_and_load(rig, tmp_path):
+    """Pr2.01..2.06 (issue 13) go the way of every parameter: staged writes apply together,
+    save stores them, a restart takes them, load restores "off" (5000 Hz)."""
+    path = tmp_path / "drive_params.json"
+    emulator, sdo, syncs = rig(params_file=path)
+    sdo.write(STAGING, 1, 1, U8)
+    for index, raw in ((0x3201, 310), (0x3202, 40), (0x3204, 620), (0x3206, 25)):
+        sdo.write(index, 0, raw, U16)
+    syncs(2)
+    sdo.read(0x6041, 0, U16)
+    assert emulator.axis.params.notch1_hz == 5000.0          # held until commit
+    sdo.write(STAGING, 2, 1, U8)
+    sdo.write(STAGING, 1, 0, U8)
+    syncs(1)
+    sdo.read(0x6041, 0, U16)
+    p = emulator.axis.params
+    assert (p.notch1_hz, p.notch1_width, p.notch2_hz, p.notch2_depth_pct) == (
+        310.0, pytest.approx(0.40), 620.0, 25.0)
+    sdo.write(0x1010, 1, SAVE, U32)
+    saved = json.loads(path.read_text())["parameters"]
+    assert (saved["0x3201"], saved["0x3202"], saved["0x3204"], saved["0x3206"]) == (310, 40, 620, 25)
+    emulator.stop()
+
+    restarted, sdo2, _ = rig(params_file=path)
+    assert sdo2.read(0x3201, 0, U16) == 310 and restarted.axis.params.notch2_hz == 620.0
+    sdo2.write(0x1011, 1, LOAD, U32)
+    assert sdo2.read(0x3201, 0, U16) == 5000 and sdo2.read(0x3204, 0, U16) == 5000

@@ -114,6 +114,8 @@ def test_fast_look_plan_uses_the_servo_rate_or_a_whole_hz_fraction_that_fits():
     assert fast_look_plan(0.5, 8000.0, 16384) == (8000, 4000)
     with pytest.raises(LinkError):
         fast_look_plan(0.0, 2000.0, 16384)
+    with pytest.raises(LinkError):
+        fast_look_plan(1.0, 2000.5, 16384)          # no whole-Hz fraction of it exists
 
 
 def test_fast_look_of_a_drive_without_the_capture_object_is_none(new_channel):

@@ -144,12 +144,13 @@ def fast_look_plan(seconds: float, servo_rate_hz: float, capacity: int) -> tuple
         raise LinkError(f"a fast look needs a positive length (got {seconds!r} s)")
     steps = seconds * servo_rate_hz
     d = max(1, math.ceil(steps / capacity - 1e-9))
-    while True:
+    while d <= servo_rate_hz:                # rates down to 1 Hz
         rate = servo_rate_hz / d
         if abs(rate - round(rate)) < 1e-9 * rate and math.floor(steps / d + 1e-9) <= capacity:
-            break
+            return int(round(rate)), max(1, int(math.floor(steps / d + 1e-9)))
         d += 1
-    return int(round(rate)), max(1, int(math.floor(steps / d + 1e-9)))
+    raise LinkError(f"no whole-Hz capture rate divides the servo rate {servo_rate_hz:g} Hz "
+                    f"and fits {seconds:g} s into {capacity} samples")
 
 
 @dataclass(frozen=True, slots=True)
