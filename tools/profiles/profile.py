@@ -15,6 +15,9 @@ from pathlib import Path
 from tools.errors import ToolsError
 
 # The tuner's logical parameters (firmware_py.params.TunerParams fields), in report order.
+# The notch filters are optional: a drive without them (or an older profile) leaves a notch's
+# three entries out, and the session then neither reads nor writes them (the tuner keeps them
+# "off"); a notch is mapped whole or not at all.
 LOGICAL_PARAMS = (
     "inertia_ratio_pct",
     "pos_gain1",
@@ -34,6 +37,11 @@ LOGICAL_PARAMS = (
     "notch2_width",
     "notch2_depth",
 )
+
+#: the optional ones, a notch's three entries together
+NOTCH_PARAMS = (("notch1_hz", "notch1_width", "notch1_depth"),
+                ("notch2_hz", "notch2_width", "notch2_depth"))
+OPTIONAL_PARAMS = tuple(name for group in NOTCH_PARAMS for name in group)
 
 _TYPES = {
     "UNSIGNED8": (0, 0xFF),
@@ -128,8 +136,16 @@ class DriveProfile:
         if not isinstance(raw_params, dict):
             raise ProfileError(f"{origin}: missing table [params]")
         params: dict[str, ParamMap] = {}
+        for group in NOTCH_PARAMS:
+            given = [name for name in group if name in raw_params]
+            if given and len(given) != len(group):
+                missing = next(name for name in group if name not in raw_params)
+                raise ProfileError(f"{origin}: missing parameter params.{missing} (a notch "
+                                   f"is mapped with all of {', '.join(group)} or none)")
         for name in LOGICAL_PARAMS:
             if name not in raw_params:
+                if name in OPTIONAL_PARAMS:
+                    continue
                 raise ProfileError(f"{origin}: missing parameter params.{name}")
             entry = raw_params[name]
             where = f"params.{name}"

@@ -45,7 +45,7 @@ from tools.logs.atomic import atomic_write_json, atomic_write_text
 from tools.links.base import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
 from tools.links.base import FAULT_STATES, state_name
 from tools.logs.table import COLUMNS, records_to_columns
-from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+from tools.profiles.profile import DriveProfile
 
 
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
@@ -237,7 +237,7 @@ class TuningSession:
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
         out = {}
-        for name in LOGICAL_PARAMS:
+        for name in self.profile.params:
             pm = self.profile.params[name]
             v = pm.to_eng(raw[name])
             out[name] = int(v) if name == "stiffness" else round(v, 6)
@@ -245,7 +245,7 @@ class TuningSession:
 
     def _raw_from_tuner(self, p: TunerParams) -> dict[str, int]:
         return {name: self.profile.params[name].to_raw(float(getattr(p, name)))
-                for name in LOGICAL_PARAMS}
+                for name in self.profile.params}
 
     def _apply(self, raw: dict[str, int]) -> None:
         self._counter = self.link.apply_raw(raw)
@@ -389,7 +389,8 @@ class TuningSession:
         """Snapshot the drive's set (params_before.json), open the files, make the tuner."""
         self.out.mkdir(parents=True, exist_ok=True)
         link = self.link
-        start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        start_raw = {name: link.read_raw(self.profile.params[name])
+                     for name in self.profile.params}
         atomic_write_json(self.out / "params_before.json", {
             "drive": link.description, "profile": self.profile.path,
             "engineering": self._eng(start_raw), "raw": start_raw})
@@ -509,7 +510,7 @@ class TuningSession:
         entry["params_next"] = self._eng(new_raw)
         entry["changed"] = {
             k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
-            for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
+            for k in self.profile.params if new_raw[k] != self.current_raw[k]}
         try:
             self._apply(new_raw)
         except ApplyError as exc:
@@ -547,7 +548,7 @@ class TuningSession:
         finally:
             link.disable()      # whatever the restore did, the axis stops
         # What the drive holds now, read back from it (not what we think we wrote).
-        held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        held = {name: link.read_raw(self.profile.params[name]) for name in self.profile.params}
         self.current_raw = dict(held)
         statusword = link.statusword()
         atomic_write_json(self.out / "params_after.json", {
