@@ -27,7 +27,8 @@ import signal
 import threading
 import time
 
-__all__ = ["Interrupted", "SIGNALS", "deferred", "check", "sleep", "requested", "exit_status"]
+__all__ = ["Interrupted", "SIGNALS", "deferred", "check", "sleep", "requested", "request",
+           "exit_status"]
 
 #: the signals taken at safe points inside deferred() (SIGHUP does not exist on Windows)
 SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP"))
@@ -78,6 +79,15 @@ def deferred():
 
 def requested() -> bool:
     return _requested.is_set()
+
+
+def request(signum: int = signal.SIGINT) -> bool:
+    """Ask for what the signal ``signum`` would do, from any thread (the live view's Stop
+    button: exactly a Ctrl-C). False when no deferred() block is active to take it."""
+    if not _state["active"]:
+        return False
+    _handler(signum, None)
+    return True
 
 
 def check() -> None:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
 from tools.emulated.plantfile import load_plant
+from tools.live.options import start_live
 from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
                                  options_from_args)
 
@@ -50,7 +51,7 @@ def register(sub) -> None:
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
 
 
-def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
+def run_scenario(name: str, plant: Plant, args, out: Path, profile, live=None) -> dict:
     import can
 
     from drive_emulator import DriveEmulator
@@ -63,10 +64,13 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
     emulator.start()
     try:
         options = options_from_args(args, name, SCENARIOS[name])
+        if live is not None:
+            live.attach(options)
         return run_canopen_session(
             master_bus, 1, profile, options, out / name, interface_desc=f"virtual:{channel}",
             lockstep=True, trace_format=args.trace_format, quiet=args.quiet or args.json,
-            true_inertia_ratio_pct=plant.load.inertia_ratio_pct)
+            true_inertia_ratio_pct=plant.load.inertia_ratio_pct,
+            observer=None if live is None else live.observer)
     finally:
         emulator.stop()
         master_bus.shutdown()
@@ -223,6 +227,9 @@ def run(args) -> int:
     from drive_emulator.plant import Plant
 
     if args.scenario == "identify":
+        if args.live is not None:
+            raise UserError("--live shows the tuning sessions of --scenario constant, variable "
+                            "or all; --scenario identify runs none")
         return run_identify(args)
     from tools.links.base import LinkError
     from tools.session.report import summary_lines
@@ -236,13 +243,19 @@ def run(args) -> int:
     for name in names:                  # every option checked before any drive starts
         check_tuner_config(profile, options_from_args(args, name, SCENARIOS[name]))
     results = []
-    for name in names:
-        if not (args.quiet or args.json):
-            print(f"\n=== scenario {name}: tuning from the factory defaults ===", file=sys.stderr)
-        try:
-            results.append(run_scenario(name, plant, args, out, profile))
-        except (LinkError, SessionError) as exc:
-            raise JobError(f"scenario {name}: {exc}") from None
+    live = start_live(args)
+    try:
+        for name in names:
+            if not (args.quiet or args.json):
+                print(f"\n=== scenario {name}: tuning from the factory defaults ===",
+                      file=sys.stderr)
+            try:
+                results.append(run_scenario(name, plant, args, out, profile, live))
+            except (LinkError, SessionError) as exc:
+                raise JobError(f"scenario {name}: {exc}") from None
+    finally:
+        if live is not None:
+            live.close()
     if args.json:
         print(json.dumps({"scenarios": results}, indent=2))
     else:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from tools.commands.busargs import add_bus_arguments, describe, open_bus
 from tools.errors import JobError, UserError
+from tools.live.options import add_live_arguments, start_live
 
 if TYPE_CHECKING:          # annotations only; imported where used
     from tools.profiles.profile import DriveProfile
@@ -48,7 +49,9 @@ def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
                         "--tuner zcr_deadband=3.0; every field with its unit and default: "
                         "docs/tuner.md, 'Configuration'")
     g.add_argument("--poll", type=float, default=5.0,
-                   help="drive time between log reads [s] (default: %(default)s)")
+                   help="drive time between log reads [s] (default: %(default)s); the live "
+                        "view's charts get new samples once per poll")
+    add_live_arguments(p)
 
 
 def register(sub) -> None:
@@ -162,42 +165,24 @@ def parse_tuner_overrides(items: list[str]) -> dict:
 
 
 def run(args) -> int:
-    from tools.links.base import LinkError
-    from tools.session.runner import default_out_dir, run_canopen_session
-    from tools.session.loop import SessionError
+    from tools.session.runner import default_out_dir
 
     profile = load_profile(args.profile)
     options = options_from_args(args, args.program, args.program)
     check_tuner_config(profile, options)
+    if args.transport == "modbus" and args.lockstep:
+        raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
+                        "in realtime timing")
     out = args.out or default_out_dir("tune")
-    if args.transport == "modbus":
-        import logging
-
-        from tools.session.runner import run_modbus_session
-
-        # pymodbus logs a failed connect through logging's last-resort handler, a raw line on
-        # stderr before our own; the link turns every failure into a LinkError we report.
-        logging.getLogger("pymodbus").addHandler(logging.NullHandler())
-
-        if args.lockstep:
-            raise UserError("--lockstep needs SYNC frames, which Modbus has not: run the drive "
-                            "in realtime timing")
-        unit = args.unit if args.unit is not None else args.node_id
-        try:
-            result = run_modbus_session(args.host, args.port, unit, profile, options, out,
-                                        quiet=args.quiet)
-        except (LinkError, SessionError) as exc:
-            raise JobError(str(exc)) from None
-    else:
-        bus = open_bus(args, receive_own_messages=True)
-        try:
-            result = run_canopen_session(
-                bus, args.node_id, profile, options, out, interface_desc=describe(args),
-                lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet)
-        except (LinkError, SessionError) as exc:
-            raise JobError(str(exc)) from None
-        finally:
-            bus.shutdown()
+    live = start_live(args)             # a bad or busy --live address: before the bus opens
+    try:
+        if live is not None:
+            live.attach(options)
+        result = _run_session(args, profile, options, out,
+                              None if live is None else live.observer)
+    finally:
+        if live is not None:
+            live.close()
     if args.json:
         print(json.dumps({"scenarios": [result]}, indent=2))
     else:
@@ -209,3 +194,35 @@ def run(args) -> int:
             print()
         print(f"session folder: {out}")
     return 1 if result.get("status") in ("drive_fault", "tuner_error") else 0
+
+
+def _run_session(args, profile, options, out: Path, observer) -> dict:
+    """One session over the chosen transport; a link or session failure -> JobError."""
+    from tools.links.base import LinkError
+    from tools.session.loop import SessionError
+    from tools.session.runner import run_canopen_session
+
+    if args.transport == "modbus":
+        import logging
+
+        from tools.session.runner import run_modbus_session
+
+        # pymodbus logs a failed connect through logging's last-resort handler, a raw line on
+        # stderr before our own; the link turns every failure into a LinkError we report.
+        logging.getLogger("pymodbus").addHandler(logging.NullHandler())
+        unit = args.unit if args.unit is not None else args.node_id
+        try:
+            return run_modbus_session(args.host, args.port, unit, profile, options, out,
+                                      quiet=args.quiet, observer=observer)
+        except (LinkError, SessionError) as exc:
+            raise JobError(str(exc)) from None
+    bus = open_bus(args, receive_own_messages=True)
+    try:
+        return run_canopen_session(
+            bus, args.node_id, profile, options, out, interface_desc=describe(args),
+            lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet,
+            observer=observer)
+    except (LinkError, SessionError) as exc:
+        raise JobError(str(exc)) from None
+    finally:
+        bus.shutdown()

@@ -200,8 +200,11 @@ class TuningSession:
         *,
         progress: Callable[[str], None] | None = None,
         table: StiffnessTable | None = None,
+        observer: Callable[[str, dict], None] | None = None,
     ) -> None:
         self.link = link
+        # Told what happens (_emit); it must return at once (tools.live.hub queues and drops).
+        self.observer = observer
         self.profile = profile
         self.opt = options
         self.out = Path(out_dir)
@@ -250,6 +253,16 @@ class TuningSession:
     def _apply(self, raw: dict[str, int]) -> None:
         self._counter = self.link.apply_raw(raw)
         self.current_raw = dict(raw)
+        self._emit("applied", params=self._eng(raw), param_set=int(self._counter))
+
+    def _emit(self, kind: str, **data) -> None:
+        """Tell the observer (if any) an event: started, samples, applied, window, state,
+        finished. An observer's error never reaches the session."""
+        if self.observer is not None:
+            try:
+                self.observer(kind, data)
+            except Exception:       # noqa: BLE001 - a view must not end a tuning session
+                pass
 
     def _restore(self, raw: dict[str, int], why: str) -> None:
         """Put a known set back; raises SessionError when even that fails."""
@@ -302,7 +315,9 @@ class TuningSession:
         if not chunks:
             return np.zeros(0, dtype=LOG_DTYPE)
         recs = np.concatenate(chunks)
-        self._write_log(records_to_columns(recs))
+        cols = records_to_columns(recs)
+        self._write_log(cols)
+        self._emit("samples", cols=cols)
         return recs
 
     def _collect_validation(self, n: int) -> dict[str, np.ndarray]:
@@ -366,6 +381,7 @@ class TuningSession:
             try:
                 self.link.start_program(self.opt.program)
                 self.link.enable()
+                self._emit("state", state="tuning")
                 self._tune(tuner)
                 self._keep_best()
             except _DriveFault as exc:
@@ -379,8 +395,9 @@ class TuningSession:
         except _Stall as exc:
             what = self._roll_back("stalled", str(exc), time.monotonic() - t0)
             raise SessionError(f"{exc}; {what}") from None
-        except BaseException:
+        except BaseException as exc:
             self._close_files()
+            self._emit("finished", result=None, status="error", error=str(exc))
             raise
         return self._finish(time.monotonic() - t0)
 
@@ -398,6 +415,10 @@ class TuningSession:
         self._counter = link.param_set_counter()
         self._decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
         self._open_log()
+        self._emit("started", name=self.opt.name, program=self.opt.program,
+                   drive=link.description, params=self._eng(start_raw),
+                   max_windows=int(self.opt.max_windows), window_n=int(self.config.window_n),
+                   validate=bool(self.opt.validate))
         return AutoTuner(self.config, self.table, TunerParams(**self._eng(start_raw)))
 
     # -- steps 3-5: the tuning loop --------------------------------------------------------------
@@ -523,6 +544,7 @@ class TuningSession:
     def _write_entry(self, entry: dict) -> None:
         self._decisions_fh.write(json.dumps(entry) + "\n")
         self._decisions_fh.flush()
+        self._emit("window", entry=entry)
 
     # -- step 6: the ends ------------------------------------------------------------------------
     def _keep_best(self) -> None:
@@ -558,6 +580,7 @@ class TuningSession:
         self.status = status
         self.error = f"{why}: {done}"
         self.result = self._record(seconds)
+        self._emit("finished", result=self.result, status=status, error=self.error)
         return self.error if status == "interrupted" else done
 
     def _recover_from_fault(self, exc: "_DriveFault") -> None:
@@ -573,6 +596,7 @@ class TuningSession:
         if not (self.opt.validate and self.before is not None):
             return
         self.progress("validation window on the final set ...")
+        self._emit("state", state="validating")
         self.after_cols = self._collect_validation(self.config.window_n)
         self.after = summarize(self.after_cols, self.config)
         if score(_Ns(self.after)) > score(_Ns(self.before)) and self.current_raw != self.start_raw:
@@ -590,6 +614,7 @@ class TuningSession:
             "drive": self.link.description, "profile": self.profile.path,
             "engineering": self._eng(self.current_raw), "raw": self.current_raw})
         self.result = self._record(seconds)
+        self._emit("finished", result=self.result, status=self.status, error=self.error)
         return self.result
 
     def _record(self, seconds: float) -> dict:

@@ -83,6 +83,7 @@ def run_canopen_session(
     sdo_timeout_s: float = 0.5,
     heartbeat_timeout_s: float = 1.0,
     stream=None,
+    observer=None,
 ) -> dict:
     """One whole session on ``bus``; returns the scenario record (the JSON schema's entry)."""
     stream = stream or sys.stderr
@@ -101,7 +102,8 @@ def run_canopen_session(
         trace.open(out_dir / f"trace.{trace_format}")
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
         result = _run_and_report(session, true_inertia_ratio_pct)
         return result
     finally:
@@ -113,7 +115,7 @@ def run_canopen_session(
 
 def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
                        options: SessionOptions, out_dir: Path, *, quiet: bool = False,
-                       stream=None) -> dict:
+                       stream=None, observer=None) -> dict:
     """One whole session over Modbus TCP (no CAN trace: the folder has no trace file)."""
     from tools.links.modbus import ModbusLink
 
@@ -138,7 +140,8 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
         armed = _arm_watchdog(link, progress)
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
         return _run_and_report(session, None, disarm)
     finally:
         try:
