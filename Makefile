@@ -30,6 +30,7 @@ test-unit: $(STAMP)
 
 test-slow: $(STAMP)
 	bash .ci/install-mbpoll.sh
+	bash .ci/install-chromium.sh
 	SERVOTUNE_PYTHON=$(CURDIR)/$(BIN)/python bash .ci/stages.sh slow
 
 # Builds the wheel, installs it (not editable) into a fresh venv and runs every subcommand.

@@ -15,7 +15,8 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 # Data files the installed programs open through importlib.resources (source-relative globs).
-PACKAGE_DATA = ("tables/*.csv", "tools/profiles/*.toml", "drive_emulator/*.toml")
+PACKAGE_DATA = ("tables/*.csv", "tools/profiles/*.toml", "drive_emulator/*.toml",
+                "tools/live/static/*.html", "tools/live/static/*.js")
 # Folders of the source that are not shipped.
 NOT_SHIPPED = {"tests", "build", "dist", "docs"}
 
