@@ -63,12 +63,13 @@ def _clean(value):
 class LiveHub:
     """The session's observer and the browsers' source (see the module docstring)."""
 
-    def __init__(self, mode: str = "live", *, controls: bool = False) -> None:
+    def __init__(self, mode: str = "live", *, controls: bool = False,
+                 queue_size: int = EVENT_QUEUE) -> None:
         self.mode = mode                        # "live" or "replay"
         self.controls = controls                # Stop / Keep-best do something
         self.dropped = 0                        # events the session's queue could not take
         self.events = 0                         # events taken
-        self._queue: queue.Queue = queue.Queue(maxsize=EVENT_QUEUE)
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._cond = threading.Condition()
         self._rows: deque = deque(maxlen=MAX_ROWS)      # (index, row)
         self._next_index = 0
@@ -87,6 +88,11 @@ class LiveHub:
             self._queue.put_nowait((kind, data, time.monotonic()))
         except queue.Full:
             self.dropped += 1
+
+    def put(self, kind: str, data: dict) -> None:
+        """An event that must not be dropped (the replay, which may wait): blocks while the
+        queue is full."""
+        self._queue.put((kind, data, time.monotonic()))
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Stop the worker after the events already queued (bounded wait)."""

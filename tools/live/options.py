@@ -27,29 +27,31 @@ def add_live_arguments(p: argparse.ArgumentParser, *, what: str = "the session")
                         "it can stop the session)")
 
 
-def parse_address(text: str, *, allow_remote: bool = False) -> tuple[str, int]:
+def parse_address(text: str, *, allow_remote: bool = False,
+                  option: str = "--live",
+                  remote_flag: str = "--live-allow-remote") -> tuple[str, int]:
     """``HOST:PORT``, ``:PORT`` (127.0.0.1) or ``[v6]:PORT`` -> (host, port); port 0 = any free
     one. A host that is not loopback is refused unless ``allow_remote`` (--live-allow-remote):
     the page can stop the axis, so it is not offered to the network by accident."""
     host, sep, port_text = text.rpartition(":")
     if not sep:
-        raise UserError(f"--live {text!r}: expected HOST:PORT, e.g. 127.0.0.1:{DEFAULT_PORT}")
+        raise UserError(f"{option} {text!r}: expected HOST:PORT, e.g. 127.0.0.1:{DEFAULT_PORT}")
     host = host.strip("[]") or "127.0.0.1"
     try:
         port = int(port_text, 10)
     except ValueError:
-        raise UserError(f"--live {text!r}: {port_text!r} is not a port number (0..65535)") \
+        raise UserError(f"{option} {text!r}: {port_text!r} is not a port number (0..65535)") \
             from None
     if not 0 <= port <= 65535:
-        raise UserError(f"--live {text!r}: a TCP port is 0..65535 (0: any free port)")
+        raise UserError(f"{option} {text!r}: a TCP port is 0..65535 (0: any free port)")
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
-        raise UserError(f"--live {text!r}: cannot resolve {host!r} ({exc.strerror})") from None
+        raise UserError(f"{option} {text!r}: cannot resolve {host!r} ({exc.strerror})") from None
     loopback = all(ipaddress.ip_address(i[4][0].split("%")[0]).is_loopback for i in infos)
     if not loopback and not allow_remote:
-        raise UserError(f"--live {text!r}: {host} is not a loopback address; the page can stop "
-                        "the drive, so serving it to the network needs --live-allow-remote")
+        raise UserError(f"{option} {text!r}: {host} is not a loopback address; the page can stop "
+                        f"the drive, so serving it to the network needs {remote_flag}")
     return host, port
 
 

@@ -28,7 +28,7 @@ STATIC = {"/": ("index.html", "text/html; charset=utf-8"),
 
 
 def _static(name: str) -> bytes:
-    return resources.files("tools.live").joinpath("static", name).read_bytes()
+    return resources.files("tools.live.static").joinpath(name).read_bytes()
 
 
 class LiveServer:
