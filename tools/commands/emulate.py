@@ -19,6 +19,7 @@ from protocol.errors import NodeIdError
 from tools.commands.busargs import add_bus_arguments, open_bus
 from tools.emulated.plantfile import load_plant
 from tools.errors import JobError, UserError
+from tools.live.options import add_live_arguments, start_live
 
 # drive_emulator.device.TIMING_MODES, written out so that `servotune --help` does not import
 # the emulator (numpy, python-can): every servotune start registers this parser.
@@ -52,7 +53,52 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--modbus", metavar="HOST:PORT", default=None,
                    help="also serve the drive over Modbus TCP at HOST:PORT (e.g. "
                         "127.0.0.1:5020; ':5020' binds 127.0.0.1); unit id = node id")
+    add_live_arguments(p, what="the drive (its 100 ms log, state and parameters; Stop = "
+                               "Ctrl-C)")
     p.set_defaults(func=run)
+
+
+LIVE_PERIOD_S = 0.1     # the live view reads the drive's log this often [s]
+
+
+def _feed_live(emulator, view, node_id: int, where: str, stop: threading.Event) -> None:
+    """The live view of the drive itself: its log, CiA 402 state and tuning parameters (read
+    from its object dictionary through the default profile's map), until ``stop``."""
+    from tools.logs.table import records_to_columns
+    from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+
+    profile = DriveProfile.default()
+    od = emulator.dictionary
+    log = emulator.axis.log
+
+    def params() -> dict:
+        out = {}
+        for name in LOGICAL_PARAMS:
+            pm = profile.params[name]
+            v = pm.to_eng(int(od.get((pm.index, pm.subindex))))
+            out[name] = int(v) if name == "stiffness" else round(v, 6)
+        return out
+
+    hub = view.hub
+    hub("started", {"name": "emulate", "program": None, "drive": f"node {node_id} on {where}",
+                    "params": params(), "max_windows": None, "window_n": None,
+                    "validate": False})
+    next_seq = max(0, log.newest_seq + 1)
+    tick = 0
+    while not stop.wait(LIVE_PERIOD_S):
+        newest = log.newest_seq
+        if newest + 1 < next_seq:            # the log was cleared (a reset)
+            next_seq = max(0, log.oldest_seq)
+        if newest >= next_seq:
+            recs = log.records(max(next_seq, log.oldest_seq), newest - next_seq + 1)
+            if len(recs):
+                hub("samples", {"cols": records_to_columns(recs)})
+                next_seq = int(recs["seq"][-1]) + 1
+        tick += 1
+        if tick % 5 == 0:
+            hub("applied", {"params": params()})
+            hub("state", {"state": f"drive {emulator.state.name}, simulated "
+                                   f"{emulator.sim_time_s:.1f} s"})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,10 +131,20 @@ def run(args: argparse.Namespace) -> int:
         except DeviceConfigError as exc:
             raise UserError(str(exc)) from None
         stop = threading.Event()
+        live = start_live(args)
+        if live is not None:        # Stop on the page: what Ctrl-C does here
+            live.stop_session = lambda: (stop.set(), "stopping the emulated drive")[1]
+            live.hub.keep_best = False
+            live.server.on_stop = live.stop_session
+            live.server.on_keep_best = None
         previous = {sig: signal.signal(sig, lambda *_: stop.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             emulator.start()
+            if live is not None:
+                threading.Thread(target=_feed_live, daemon=True, name="servotune-live-feed",
+                                 args=(emulator, live, node_id,
+                                       f"{args.interface}:{args.channel}", stop)).start()
             if modbus_addr is not None:
                 from drive_emulator.modbus_server import (ModbusServerError,
                                                           start_drive_modbus_server)
@@ -117,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            if live is not None:
+                live.close()
     finally:
         bus.shutdown()
     if not stop.is_set():

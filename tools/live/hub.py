@@ -64,9 +64,10 @@ class LiveHub:
     """The session's observer and the browsers' source (see the module docstring)."""
 
     def __init__(self, mode: str = "live", *, controls: bool = False,
-                 queue_size: int = EVENT_QUEUE) -> None:
+                 keep_best: bool | None = None, queue_size: int = EVENT_QUEUE) -> None:
         self.mode = mode                        # "live" or "replay"
-        self.controls = controls                # Stop / Keep-best do something
+        self.controls = controls                # the Stop button does something
+        self.keep_best = controls if keep_best is None else keep_best   # ... Keep-best too
         self.dropped = 0                        # events the session's queue could not take
         self.events = 0                         # events taken
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
@@ -113,7 +114,8 @@ class LiveHub:
 
     # -- the worker: fold events into the state -------------------------------------------------
     def _fresh_state(self) -> dict:
-        return {"mode": self.mode, "controls": self.controls, "state": "waiting for the drive",
+        return {"mode": self.mode, "controls": self.controls, "keep_best": self.keep_best,
+                "state": "waiting for the drive",
                 "name": None, "program": None, "drive": None, "start_params": None,
                 "params": None, "param_set": None, "windows": [], "max_windows": None,
                 "window_n": None, "validate": True, "records": 0, "result": None,

@@ -116,8 +116,8 @@ class _Handler(BaseHTTPRequestHandler):
         if path not in action:
             self._json(HTTPStatus.NOT_FOUND, {"error": f"no such action: {path}"})
         elif action[path] is None:
-            self._json(HTTPStatus.CONFLICT, {"error": "nothing to stop: this view replays a "
-                                                      "finished session"})
+            self._json(HTTPStatus.CONFLICT, {"error": f"{path[1:]}: not available in this "
+                                                      f"view ({self.live.hub.mode})"})
         else:
             self._json(HTTPStatus.OK, {"done": action[path]()})
 

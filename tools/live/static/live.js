@@ -63,7 +63,7 @@ function showState(st) {
   $("progress").textContent = p;
   const finished = String(st.state).startsWith("finished");
   $("stop").disabled = !st.controls || finished;
-  $("keepbest").disabled = !st.controls || finished;
+  $("keepbest").disabled = !st.keep_best || finished;
   if (st.error) $("note").textContent = st.error;
   showParams(st.start_params, st.params);
 }
