@@ -241,3 +241,40 @@ def test_stop_is_a_ctrl_c_and_keep_best_sets_keep_best_first():
             interrupt.check()
     assert exc.value.signum == signal.SIGINT
     view.hub.close()
+
+
+def test_emulate_live_shows_the_drive_and_its_stop_button_ends_it_like_ctrl_c():
+    import os
+    import re
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "emulate", "--interface", "virtual", "--channel",
+         f"live-{os.getpid()}", "--node-id", "1", "--timing", "realtime", "--speed", "5",
+         "--live", "127.0.0.1:0"], cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1"))
+    try:
+        line = proc.stderr.readline()
+        port = int(re.search(r"live view: http://127\.0\.0\.1:(\d+)/", line).group(1))
+        deadline = time.monotonic() + 20
+        snap = None
+        while time.monotonic() < deadline:
+            snap = json.loads(_get(port, "/state")[2])
+            if len(snap["rows"]) >= 5 and snap["state"]["state"].startswith("drive "):
+                break
+            time.sleep(0.1)
+        assert len(snap["rows"]) >= 5, snap
+        assert snap["state"]["start_params"]["stiffness"] == 10     # the drive's factory set
+        times = [r[0] for r in snap["rows"]]
+        assert times == sorted(times)
+        assert _get(port, "/keep-best", "POST")[0] == 409
+        assert _get(port, "/stop", "POST")[0] == 200
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
