@@ -278,3 +278,16 @@ def test_emulate_live_shows_the_drive_and_its_stop_button_ends_it_like_ctrl_c():
             proc.wait(10)
         proc.stdout.close()
         proc.stderr.close()
+
+
+def test_tune_refuses_a_remote_live_address_before_it_opens_the_bus(capsys, tmp_path):
+    from tools.cli import main
+
+    rc = main(["tune", "--interface", "virtual", "--channel", "never-opened", "--node-id", "1",
+               "--out", str(tmp_path / "s"), "--live", "192.0.2.7:8402"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.strip().splitlines() == [
+        "servotune tune: error: --live '192.0.2.7:8402': 192.0.2.7 is not a loopback address; "
+        "the page can stop the drive, so serving it to the network needs --live-allow-remote"]
+    assert not (tmp_path / "s").exists()

@@ -204,3 +204,31 @@ def test_closed_reloaded_and_two_browsers_change_nothing_in_the_results(tmp_path
     assert got_set == want_set
     assert (tmp_path / "live" / "constant" / "log.csv").read_bytes() == \
         (tmp_path / "plain" / "constant" / "log.csv").read_bytes()
+
+
+def test_view_replays_the_session_folder_in_the_page(tmp_path, chromium):
+    demo = _Demo(tmp_path / "s", "--quiet", "--max-windows", "3")
+    assert demo.wait() == 0, demo.text()
+    windows, _ = _windows_and_final_set(tmp_path / "s" / "constant")
+    final = json.loads((tmp_path / "s" / "constant" / "params_after.json").read_text())
+    view = subprocess.Popen([sys.executable, "-m", "tools.cli", "view", str(tmp_path / "s"),
+                             "--address", "127.0.0.1:0", "--speed", "200"], cwd=ROOT, env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        url = re.search(r"live view: (http://\S+)", view.stderr.readline()).group(1)
+        page, _ = chromium.new_page(url)
+        page.wait_for("window.__live && window.__live.state && "
+                      "String(window.__live.state.state).startsWith('finished')", 60,
+                      "the end of the replay")
+        assert _rows_in_table(page) == len(windows)
+        shown = page.eval("Object.fromEntries([...document.querySelectorAll('#params tbody tr')]"
+                          ".map(r => [r.dataset.param, Number(r.cells[2].textContent)]))")
+        assert shown == final["engineering"]
+        assert page.eval("document.getElementById('stop').disabled") is True
+        view.send_signal(signal.SIGINT)
+        assert view.wait(20) == 0
+    finally:
+        if view.poll() is None:
+            view.kill()
+            view.wait(10)
+        view.stderr.close()

@@ -54,7 +54,7 @@ function showState(st) {
   let p = "";
   if (st.max_windows) {
     const k = st.windows ? st.windows.length : live.windows.length;
-    p = `window ${k} of at most ${st.max_windows}`;
+    p = `${k} of at most ${st.max_windows} windows evaluated`;
     if (st.time_left_s !== null && st.time_left_s !== undefined)
       p += `, at most ${fmt(st.time_left_s, 0)} s left`;
     if (st.drive_s_per_wall_s) p += ` (drive time x${fmt(st.drive_s_per_wall_s, 1)})`;
@@ -92,7 +92,17 @@ function addWindowRow(w) {
   tr.innerHTML = `<td>${w.window}</td><td>${fmt(m.mae_vel, 2)}</td><td>${fmt(m.mae_pos, 2)}</td>` +
     `<td>${fmt(m.zcr, 3)}</td><td>${fmt(m.torque_factor, 2)}</td><td class="l">${w.regime || "-"}</td>` +
     `<td class="l">${changed}</td><td class="why"></td>`;
-  tr.lastChild.textContent = why;
+  // the first line (regime and factors) shown, the rules and the reasons folded under it
+  const lines = why.split("\n");
+  const details = document.createElement("details");
+  const summary = document.createElement("summary");
+  summary.textContent = lines[0];
+  details.appendChild(summary);
+  const rest = document.createElement("div");
+  rest.style.whiteSpace = "pre-wrap";
+  rest.textContent = lines.slice(1).join("\n");
+  details.appendChild(rest);
+  tr.lastChild.appendChild(details);
   $("windows").tBodies[0].appendChild(tr);
 }
 
