@@ -139,9 +139,12 @@ class Page:
 
     def click(self, selector: str) -> None:
         """A real mouse click (press and release) at the centre of the element."""
-        box = self.eval(f"(() => {{ const r = document.querySelector({json.dumps(selector)})"
-                        ".getBoundingClientRect(); return [r.x + r.width / 2, "
-                        "r.y + r.height / 2]; })()")
+        box = self.eval(f"(() => {{ const e = document.querySelector({json.dumps(selector)});"
+                        " const r = e.getBoundingClientRect(); const x = r.x + r.width / 2, "
+                        "y = r.y + r.height / 2; return [x, y, "
+                        "document.elementFromPoint(x, y) === e]; })()")
+        if not box[2]:
+            raise AssertionError(f"{selector} is covered or off screen at {box[:2]}")
         for kind in ("mousePressed", "mouseReleased"):
             self.call("Input.dispatchMouseEvent", type=kind, x=box[0], y=box[1],
                       button="left", clickCount=1)

@@ -136,6 +136,11 @@ def test_live_page_updates_and_its_stop_button_rolls_the_drive_back(tmp_path, ch
         print(f"live view: {rate:.1f} chart updates per second; stop after {windows_seen} "
               f"windows; screenshot {shot}")
         page.click("#stop")
+        page.wait_for("window.__live.state.state === 'finished: interrupted' || "
+                      "document.getElementById('note').textContent.includes('Ctrl-C')", 30,
+                      "the server's answer to Stop")
+        page.wait_for("window.__live.state.state === 'finished: interrupted'", 60,
+                      "the session's end (interrupted) after Stop")
         rc = demo.wait()
     finally:
         if demo.proc.poll() is None:

@@ -85,6 +85,14 @@ class LiveView:
         return self.stop_session().replace("rolls back", "keeps the best set measured")
 
     def close(self) -> None:
+        """Let the open pages get the last state (how the session ended; bounded: 2.5 s at
+        most), then stop serving."""
+        import time
+
+        from tools.live.hub import IDLE_PERIOD_S
+
+        if self.server.clients > 0 and self.hub.drain(2.0):
+            time.sleep(2 * IDLE_PERIOD_S)
         self.server.stop()
         self.hub.close()
 
