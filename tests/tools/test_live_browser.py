@@ -237,3 +237,28 @@ def test_view_replays_the_session_folder_in_the_page(tmp_path, chromium):
             view.kill()
             view.wait(10)
         view.stderr.close()
+
+
+def test_the_keep_best_button_leaves_the_best_measured_set_on_the_drive(tmp_path, chromium):
+    out = tmp_path / "demo"
+    demo = _Demo(out, "--quiet", "--live", "127.0.0.1:0")
+    try:
+        page, _ = chromium.new_page(demo.url())
+        page.wait_for("document.querySelectorAll('#windows tbody tr').length >= 2", 120,
+                      "two window rows")
+        page.click("#keepbest")
+        page.wait_for("window.__live.state.state === 'finished: interrupted'", 60,
+                      "the session's end after Keep best")
+        rc = demo.wait()
+    finally:
+        if demo.proc.poll() is None:
+            demo.proc.kill()
+            demo.wait(10)
+    assert rc == 128 + signal.SIGINT, demo.text()
+    folder = out / "constant"
+    entries, _ = _windows_and_final_set(folder)
+    best = min(entries, key=lambda e: e["score"])          # the set each window ran on
+    after = json.loads((folder / "params_after.json").read_text())
+    assert after["restored"] == "the best set", after
+    assert after["engineering"] == best["params"]
+    assert after["raw"] != json.loads((folder / "params_before.json").read_text())["raw"]
