@@ -108,6 +108,12 @@ function addWindowRow(w) {
 
 // -- charts -------------------------------------------------------------------------------
 const COLORS = ["#1f6fd1", "#e8771a"];
+// a grid step of 1, 2 or 5 times a power of ten, near ``raw``
+function niceStep(raw) {
+  const p = Math.pow(10, Math.floor(Math.log10(raw)));
+  const f = raw / p;
+  return (f < 1.5 ? 1 : f < 3.5 ? 2 : f < 7.5 ? 5 : 10) * p;
+}
 function drawChart(canvas, cols) {
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.clientWidth, h = canvas.clientHeight;
@@ -132,14 +138,16 @@ function drawChart(canvas, cols) {
   const x = t => L + (t - t0) / HISTORY_S * (w - L - R);
   const y = v => T + (hi - v) / (hi - lo) * (h - T - B);
   g.strokeStyle = "#ddd"; g.lineWidth = 1; g.fillStyle = "#666"; g.font = "11px sans-serif";
-  for (let i = 0; i <= 4; i++) {
-    const v = lo + (hi - lo) * i / 4, yy = y(v);
+  const step = niceStep((hi - lo) / 4);
+  const digits = Math.max(0, -Math.floor(Math.log10(step)));
+  for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) {
+    const yy = y(v);
     g.beginPath(); g.moveTo(L, yy); g.lineTo(w - R, yy); g.stroke();
-    g.fillText(v.toPrecision(3), 2, yy + 4);
+    g.fillText(v.toFixed(digits), 2, yy + 4);
   }
   for (let s = Math.ceil(t0 / 5) * 5; s <= t1; s += 5) {
     const xx = x(s); g.beginPath(); g.moveTo(xx, T); g.lineTo(xx, h - B); g.stroke();
-    g.fillText(`${s.toFixed(0)} s`, xx - 12, h - 3);
+    if (xx < w - 30) g.fillText(`${s.toFixed(0)} s`, xx - 12, h - 3);
   }
   if (lo < 0 && hi > 0) { g.strokeStyle = "#999"; g.beginPath(); g.moveTo(L, y(0)); g.lineTo(w - R, y(0)); g.stroke(); }
   cols.forEach((c, k) => {
