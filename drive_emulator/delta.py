@@ -1,0 +1,175 @@
+"""Rigid-body dynamics of the Delta robot of Zhao, Wang, Mei (2015), section 2 (seed 000).
+
+The kinematics (Table 1, eqs. 1-7) are in ``numerics.delta``, shared with the tools; this module
+adds the masses and inertias of Table 2, the configuration-dependent mass matrix of eq. 19 that
+each motor feels, and the inverse dynamics of eq. 9.
+
+The paper's model assumptions (section 2): no friction or elasticity in the joints; each distal
+link's own rotational inertia neglected and its mass lumped 2/3 at the elbow and 1/3 at the plate
+(a slender rod's inertia about its end, m l^2 / 3, is what these two point masses give). With the
+plate translating only, the kinetic energy is
+
+    T = 1/2 m |r'|^2 + 1/2 I_A |th'|^2 = 1/2 th'^T (m J^-T J^-1 + I_A E_3) th',
+
+    m   = m_platform + m_load + 3 (m_rod / 3)          equivalent plate mass
+    I_A = I_arm + j^2 I_gear + (2/3) m_rod l1^2        equivalent proximal-link inertia
+
+where m_rod is the mass of one chain's distal links (its parallelogram of two rods). The mass
+matrix on the motor shafts (eq. 19) is I_L = (m J^-T J^-1 + I_A E_3) / j^2; the paper replaces
+the rotor inertia J' of its drive model by J' + I_L(i, i) along the trajectory (Fig. 8).
+
+Reading of eq. 19's inputs. The seed's text lost the layout of two formulas; the reading taken
+here is the one consistent with the stated 1/3 - 2/3 lumping and with the I_A formula as printed
+(2/3 m_rod l1^2): m_rod is per chain, so the plate gets 3 x m_rod / 3. The reducer's inertia
+I_gear acts on the motor side (hence j^2 I_gear at the link). Table 2 gives no proximal-link mass
+or centre of mass; the gravity torque (which does not enter eq. 19) takes the arm as a uniform
+slender rod of length l1 with the inertia I_arm of Table 2: m_arm = 3 I_arm / l1^2, centre at
+l1 / 2 (``arm_mass_radius_kgm``, overridable).
+
+Parameters (``DeltaInertia``; Table 2 of the paper unless said otherwise):
+
+    =====================  =======  =========  ===========================================
+    name                   unit     default    meaning
+    =====================  =======  =========  ===========================================
+    platform_kg            kg       0.718      mass of the travelling plate m_platform
+    payload_kg             kg       0.1        mass of the payload m_load
+    distal_rods_kg         kg       0.773      mass of one chain's distal links m_rod
+    arm_kgm2               kg m^2   422e-4     proximal link's own inertia I_arm
+    gear_kgm2              kg m^2   6.25e-4    reducer inertia I_gear (motor side)
+    reduction              -        14         reduction ratio j
+    arm_mass_radius_kgm    kg m     None       m_A r_A of the arm alone; None: uniform rod
+                                               (3 I_arm / l1^2 x l1 / 2)
+    gravity_mps2           m/s^2    9.81       g (standard gravity; not in the paper)
+    =====================  =======  =========  ===========================================
+
+Units: SI throughout (m, kg, rad, N m at the proximal links unless a name says ``motor``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drive_emulator.errors import EmulatorError
+from numerics.delta import (DeltaGeometry, KinematicsError, elbow_positions, inverse_kinematics,
+                            jacobian, joint_acceleration, joint_velocity)
+
+__all__ = ["DeltaInertia", "DeltaRobot", "DeltaModelError"]
+
+
+class DeltaModelError(EmulatorError, ValueError):
+    """A Delta robot parameter out of range, or a pose outside the workspace."""
+
+
+@dataclass(frozen=True, slots=True)
+class DeltaInertia:
+    """Table 2 of Zhao et al. (2015); see the module docstring for the table."""
+
+    platform_kg: float = 0.718
+    payload_kg: float = 0.1
+    distal_rods_kg: float = 0.773
+    arm_kgm2: float = 422e-4
+    gear_kgm2: float = 6.25e-4
+    reduction: float = 14.0
+    arm_mass_radius_kgm: float | None = None
+    gravity_mps2: float = 9.81
+
+    def __post_init__(self) -> None:
+        positive = {"platform_kg": self.platform_kg, "distal_rods_kg": self.distal_rods_kg,
+                    "arm_kgm2": self.arm_kgm2, "reduction": self.reduction}
+        non_negative = {"payload_kg": self.payload_kg, "gear_kgm2": self.gear_kgm2,
+                        "gravity_mps2": self.gravity_mps2}
+        if self.arm_mass_radius_kgm is not None:
+            non_negative["arm_mass_radius_kgm"] = self.arm_mass_radius_kgm
+        for name, v in positive.items():
+            if not (math.isfinite(v) and v > 0):
+                raise DeltaModelError(f"{name} must be finite and > 0, got {v!r}")
+        for name, v in non_negative.items():
+            if not (math.isfinite(v) and v >= 0):
+                raise DeltaModelError(f"{name} must be finite and >= 0, got {v!r}")
+
+
+class DeltaRobot:
+    """The Delta robot's rigid-body model: geometry (Table 1) and inertias (Table 2).
+
+    Coefficients are computed once here; every method takes arrays of poses, shape (..., 3).
+    """
+
+    def __init__(self, geometry: DeltaGeometry | None = None,
+                 inertia: DeltaInertia | None = None) -> None:
+        self.geometry = geometry or DeltaGeometry()
+        self.inertia = inertia or DeltaInertia()
+        p, l1 = self.inertia, self.geometry.proximal_m
+        #: m: plate, payload and the plate-end third of each chain's distal links [kg]
+        self.plate_mass_kg = p.platform_kg + p.payload_kg + 3.0 * p.distal_rods_kg / 3.0
+        #: I_A about a proximal joint: arm, reducer seen through j, elbow-end two thirds [kg m^2]
+        self.link_inertia_kgm2 = (p.arm_kgm2 + p.reduction ** 2 * p.gear_kgm2
+                                  + 2.0 / 3.0 * p.distal_rods_kg * l1 * l1)
+        arm_mr = (p.arm_mass_radius_kgm if p.arm_mass_radius_kgm is not None
+                  else 3.0 * p.arm_kgm2 / (l1 * l1) * l1 / 2.0)
+        #: m_A r_A: the arm's own mass-radius product plus the elbow-end lumped mass [kg m]
+        self.link_mass_radius_kgm = arm_mr + 2.0 / 3.0 * p.distal_rods_kg * l1
+
+    # ---- kinematics, with the emulator's error type ------------------------------------------
+    def inverse_kinematics(self, r_m: np.ndarray) -> np.ndarray:
+        try:
+            return inverse_kinematics(self.geometry, r_m)
+        except KinematicsError as exc:
+            raise DeltaModelError(str(exc)) from exc
+
+    # ---- eq. 19 -------------------------------------------------------------------------------
+    def link_mass_matrix(self, r_m: np.ndarray) -> np.ndarray:
+        """M(th) = m J^-T J^-1 + I_A E_3 at the proximal links [kg m^2], shape (..., 3, 3)."""
+        jinv = np.linalg.inv(self._jacobian(r_m))
+        m = self.plate_mass_kg * np.einsum("...ki,...kj->...ij", jinv, jinv)
+        return m + self.link_inertia_kgm2 * np.eye(3)
+
+    def motor_mass_matrix(self, r_m: np.ndarray) -> np.ndarray:
+        """I_L = M / j^2 (eq. 19): the inertia on the motor shafts [kg m^2], shape (..., 3, 3)."""
+        return self.link_mass_matrix(r_m) / self.inertia.reduction ** 2
+
+    def motor_load_inertia(self, r_m: np.ndarray) -> np.ndarray:
+        """I_L(i, i): the load inertia each motor feels at each pose [kg m^2], shape (..., 3)."""
+        return np.diagonal(self.motor_mass_matrix(r_m), axis1=-2, axis2=-1).copy()
+
+    def kinetic_energy(self, r_m: np.ndarray, v_mps: np.ndarray) -> np.ndarray:
+        """1/2 th'^T M(th) th' [J] for plate positions and velocities."""
+        thd = self._joint_velocity(r_m, v_mps)
+        return 0.5 * np.einsum("...i,...ij,...j->...", thd, self.link_mass_matrix(r_m), thd)
+
+    # ---- eq. 9 --------------------------------------------------------------------------------
+    def inverse_dynamics(self, r_m: np.ndarray, v_mps: np.ndarray, a_mps2: np.ndarray) -> np.ndarray:
+        """Link torques tau [N m] that move the plate along (r, r', r'') (eqs. 8-9).
+
+        tau = I_A th'' + J^-T m (r'' + g z) - m_A r_A g cos th: the arms' inertia, the plate's
+        inertia and weight carried through the virtual work, and the arms' own weight (th > 0
+        turns an arm downwards, so gravity helps it: its torque enters with a minus sign).
+        Divide by j for the motor torque of an ideal reducer.
+        """
+        g = self.inertia.gravity_mps2
+        th = self.inverse_kinematics(r_m)
+        thdd = joint_acceleration(self.geometry, r_m, v_mps, a_mps2)
+        jinv_t = np.swapaxes(np.linalg.inv(self._jacobian(r_m)), -1, -2)
+        force = self.plate_mass_kg * (np.asarray(a_mps2, dtype=float) + np.array([0.0, 0.0, g]))
+        tau = self.link_inertia_kgm2 * thdd + np.einsum("...ij,...j->...i", jinv_t, force)
+        return tau - self.link_mass_radius_kgm * g * np.cos(th)
+
+    def elbows_m(self, theta_rad: np.ndarray) -> np.ndarray:
+        """The physical elbow points B_i = A_i + l1 u_i [m], shape (..., 3, 3)."""
+        gam = -math.pi / 6.0 + 2.0 * math.pi * np.arange(3) / 3.0
+        shift = self.geometry.plate_radius_m * np.stack([np.cos(gam), np.sin(gam), np.zeros(3)], 1)
+        return elbow_positions(self.geometry, theta_rad) + shift
+
+    def _jacobian(self, r_m: np.ndarray) -> np.ndarray:
+        try:
+            return jacobian(self.geometry, r_m)
+        except KinematicsError as exc:
+            raise DeltaModelError(str(exc)) from exc
+
+    def _joint_velocity(self, r_m: np.ndarray, v_mps: np.ndarray) -> np.ndarray:
+        try:
+            return joint_velocity(self.geometry, r_m, v_mps)
+        except KinematicsError as exc:
+            raise DeltaModelError(str(exc)) from exc
