@@ -53,10 +53,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from drive_emulator.errors import EmulatorError
-from numerics.delta import (DeltaGeometry, KinematicsError, elbow_positions, inverse_kinematics,
-                            jacobian, joint_acceleration, joint_velocity)
+from numerics.delta import (DeltaGeometry, KinematicsError, elbow_positions, forward_kinematics,
+                            inverse_kinematics, jacobian, jacobian_dot, joint_acceleration,
+                            joint_velocity)
 
-__all__ = ["DeltaInertia", "DeltaRobot", "DeltaModelError"]
+__all__ = ["DeltaInertia", "DeltaRobot", "DeltaMechanism", "DeltaModelError", "ROTOR_INERTIA_KGM2"]
+
+ROTOR_INERTIA_KGM2 = 10e-4      # J' of Table 3 (the Panasonic MDME202S1H), motor side
 
 
 class DeltaModelError(EmulatorError, ValueError):
@@ -156,6 +159,42 @@ class DeltaRobot:
         tau = self.link_inertia_kgm2 * thdd + np.einsum("...ij,...j->...i", jinv_t, force)
         return tau - self.link_mass_radius_kgm * g * np.cos(th)
 
+    def forward_dynamics(self, theta_rad: np.ndarray, omega_radps: np.ndarray, tau_nm: np.ndarray,
+                         rotor_inertia_kgm2: float = 0.0) -> np.ndarray:
+        """Link accelerations th'' [rad/s^2] under the link torques tau [N m] (eq. 9 solved for th'').
+
+        With r' = J^-1 th' and r'' = J^-1 (th'' - J' r'), eq. 9 becomes
+        (M + j^2 J_rotor E_3) th'' = tau + m J^-T J^-1 J' r' - J^-T m g z + m_A r_A g cos th,
+        the rotors (``rotor_inertia_kgm2`` each, motor side) turning rigidly with their links.
+        """
+        try:
+            r = forward_kinematics(self.geometry, theta_rad)
+            jinv = np.linalg.inv(jacobian(self.geometry, r, theta_rad))
+        except KinematicsError as exc:
+            raise DeltaModelError(str(exc)) from exc
+        v = np.einsum("...ij,...j->...i", jinv, np.asarray(omega_radps, dtype=float))
+        jinv_t = np.swapaxes(jinv, -1, -2)
+        g = self.inertia.gravity_mps2
+        m = self.plate_mass_kg
+        mass = (m * np.einsum("...ki,...kj->...ij", jinv, jinv)
+                + (self.link_inertia_kgm2 + self.inertia.reduction ** 2 * rotor_inertia_kgm2) * np.eye(3))
+        jd_v = np.einsum("...ij,...j->...i", jacobian_dot(self.geometry, r, v), v)
+        rhs = (np.asarray(tau_nm, dtype=float)
+               + m * np.einsum("...ij,...j->...i", jinv_t, np.einsum("...ij,...j->...i", jinv, jd_v))
+               - m * g * jinv_t[..., :, 2]
+               + self.link_mass_radius_kgm * g * np.cos(theta_rad))
+        return np.linalg.solve(mass, rhs[..., None])[..., 0]
+
+    def potential_energy(self, theta_rad: np.ndarray) -> np.ndarray:
+        """Gravity's potential [J], zero with the plate at z = 0 and the arms horizontal."""
+        try:
+            z = forward_kinematics(self.geometry, theta_rad)[..., 2]
+        except KinematicsError as exc:
+            raise DeltaModelError(str(exc)) from exc
+        g = self.inertia.gravity_mps2
+        return g * (self.plate_mass_kg * z
+                    - self.link_mass_radius_kgm * np.sum(np.sin(theta_rad), axis=-1))
+
     def elbows_m(self, theta_rad: np.ndarray) -> np.ndarray:
         """The physical elbow points B_i = A_i + l1 u_i [m], shape (..., 3, 3)."""
         gam = -math.pi / 6.0 + 2.0 * math.pi * np.arange(3) / 3.0
@@ -173,3 +212,64 @@ class DeltaRobot:
             return joint_velocity(self.geometry, r_m, v_mps)
         except KinematicsError as exc:
             raise DeltaModelError(str(exc)) from exc
+
+
+class DeltaMechanism:
+    """The rigid Delta robot with its three motors: N = 3 axes stepped together (RK4).
+
+    State (link side of the reducers): th_1..3 [rad], w_1..3 [rad/s]. Input per step: the three
+    link torques [N m] (j times the motor torques of ideal reducers), held over the step. The
+    rotors turn rigidly with their links, j th_i; their inertia ``rotor_inertia_kgm2`` (Table 3's
+    J' by default) adds j^2 J' to each link. What a machine of three drives needs: ``n_axes``,
+    ``step``, the motor angles, and each motor's load inertia at the present pose (eq. 19).
+    """
+
+    n_axes = 3
+
+    def __init__(self, robot: DeltaRobot | None = None,
+                 rotor_inertia_kgm2: float = ROTOR_INERTIA_KGM2,
+                 plate_m: tuple[float, float, float] = (0.0, 0.0, -0.9)) -> None:
+        if not (math.isfinite(rotor_inertia_kgm2) and rotor_inertia_kgm2 >= 0):
+            raise DeltaModelError(f"rotor_inertia_kgm2 must be finite and >= 0, got {rotor_inertia_kgm2!r}")
+        self.robot = robot or DeltaRobot()
+        self.rotor_inertia_kgm2 = float(rotor_inertia_kgm2)
+        self.theta_rad = self.robot.inverse_kinematics(np.asarray(plate_m, dtype=float))
+        self.omega_radps = np.zeros(3)
+        self.time_s = 0.0
+
+    def derivative(self, theta_rad: np.ndarray, omega_radps: np.ndarray, tau_nm: np.ndarray):
+        return omega_radps, self.robot.forward_dynamics(theta_rad, omega_radps, tau_nm,
+                                                         self.rotor_inertia_kgm2)
+
+    def step(self, dt_s: float, tau_nm) -> None:
+        """One classic Runge-Kutta step of ``dt_s`` with the link torques held."""
+        tau = np.asarray(tau_nm, dtype=float)
+        th, w = self.theta_rad, self.omega_radps
+        k1t, k1w = self.derivative(th, w, tau)
+        k2t, k2w = self.derivative(th + 0.5 * dt_s * k1t, w + 0.5 * dt_s * k1w, tau)
+        k3t, k3w = self.derivative(th + 0.5 * dt_s * k2t, w + 0.5 * dt_s * k2w, tau)
+        k4t, k4w = self.derivative(th + dt_s * k3t, w + dt_s * k3w, tau)
+        self.theta_rad = th + dt_s / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
+        self.omega_radps = w + dt_s / 6.0 * (k1w + 2 * k2w + 2 * k3w + k4w)
+        self.time_s += dt_s
+
+    def motor_rad(self) -> np.ndarray:
+        """Motor shaft angles j th_i [rad]."""
+        return self.robot.inertia.reduction * self.theta_rad
+
+    def plate_m(self) -> np.ndarray:
+        """The plate's position [m] (forward kinematics of the present link angles)."""
+        return forward_kinematics(self.robot.geometry, self.theta_rad)
+
+    def motor_load_inertia(self) -> np.ndarray:
+        """I_L(i, i) at the present pose [kg m^2] (eq. 19; the rotor not included)."""
+        return self.robot.motor_load_inertia(self.plate_m())
+
+    def energy_j(self) -> float:
+        """Kinetic (links, plate, rotors) plus gravity's potential energy [J]."""
+        r = self.plate_m()
+        v = np.linalg.solve(jacobian(self.robot.geometry, r, self.theta_rad), self.omega_radps)
+        rotors = 0.5 * self.robot.inertia.reduction ** 2 * self.rotor_inertia_kgm2 * float(
+            self.omega_radps @ self.omega_radps)
+        return (float(self.robot.kinetic_energy(r, v)) + rotors
+                + float(self.robot.potential_energy(self.theta_rad)))

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from drive_emulator.delta import DeltaInertia, DeltaModelError, DeltaRobot
-from numerics.delta import forward_kinematics
+from drive_emulator.delta import DeltaInertia, DeltaMechanism, DeltaModelError, DeltaRobot
+from numerics.delta import forward_kinematics, jacobian, joint_acceleration
 
 ROBOT = DeltaRobot()
 P = ROBOT.inertia
@@ -116,3 +116,65 @@ def test_bad_parameters_and_poses_raise_the_emulator_error():
         DeltaInertia(payload_kg=-0.1)
     with pytest.raises(DeltaModelError, match="workspace"):
         ROBOT.motor_load_inertia(np.array([0.0, 0.0, -3.0]))
+
+
+# ---- forward dynamics and the three-axis mechanism ------------------------------------------------
+def random_states(n: int, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    r = np.column_stack([rng.uniform(-0.25, 0.25, n), rng.uniform(-0.25, 0.25, n),
+                         rng.uniform(-0.98, -0.82, n)])
+    return r, rng.normal(0.0, 1.5, (n, 3)), rng.normal(0.0, 60.0, (n, 3))
+
+
+def test_forward_dynamics_undoes_the_inverse_dynamics():
+    r, v, a = random_states(20)
+    tau = ROBOT.inverse_dynamics(r, v, a)
+    th = ROBOT.inverse_kinematics(r)
+    w = np.einsum("nij,nj->ni", jacobian(ROBOT.geometry, r), v)                        # J r'
+    expected = joint_acceleration(ROBOT.geometry, r, v, a)
+    assert np.allclose(ROBOT.forward_dynamics(th, w, tau), expected, rtol=1e-9, atol=1e-9)
+    # the rotors: j^2 J' th'' more torque gives the same accelerations
+    jr = 10e-4
+    tau_r = tau + P.reduction ** 2 * jr * expected
+    assert np.allclose(ROBOT.forward_dynamics(th, w, tau_r, jr), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_torque_at_rest_without_gravity_accelerates_through_the_inverse_mass_matrix():
+    robot = DeltaRobot(inertia=DeltaInertia(gravity_mps2=0.0))
+    r = np.array([0.2, -0.1, -0.93])
+    th = robot.inverse_kinematics(r)
+    tau = np.array([3.0, -1.0, 0.5])
+    m = robot.link_mass_matrix(r) + 196 * 10e-4 * np.eye(3)
+    assert robot.forward_dynamics(th, np.zeros(3), tau, 10e-4) == pytest.approx(
+        np.linalg.solve(m, tau), rel=1e-10)
+
+
+def test_mechanism_coasting_under_gravity_keeps_its_total_energy():
+    mech = DeltaMechanism(plate_m=(0.05, 0.02, -0.86))
+    mech.omega_radps = np.array([1.0, -0.5, 0.3])
+    # the potential against the test's own (forward kinematics heights)
+    assert mech.robot.potential_energy(mech.theta_rad) == pytest.approx(potential_j(mech.theta_rad),
+                                                                        rel=1e-12)
+    e0 = mech.energy_j()
+    for _ in range(200):
+        mech.step(2.5e-4, np.zeros(3))
+    assert mech.time_s == pytest.approx(0.05)
+    assert np.max(np.abs(mech.omega_radps)) > 1.0            # it moved (gravity and momentum)
+    assert mech.energy_j() == pytest.approx(e0, rel=1e-9)
+
+
+def test_mechanism_holds_still_under_the_gravity_torques():
+    mech = DeltaMechanism(plate_m=(0.1, -0.15, -0.95))
+    start = mech.theta_rad.copy()
+    hold = ROBOT.inverse_dynamics(mech.plate_m(), np.zeros(3), np.zeros(3))
+    for _ in range(50):
+        mech.step(5e-4, hold)
+    assert np.max(np.abs(mech.theta_rad - start)) < 1e-12
+    assert np.max(np.abs(mech.omega_radps)) < 1e-10
+    assert mech.motor_rad() == pytest.approx(14.0 * start)
+    assert mech.motor_load_inertia() == pytest.approx(ROBOT.motor_load_inertia(mech.plate_m()))
+
+
+def test_mechanism_refuses_a_negative_rotor_inertia():
+    with pytest.raises(DeltaModelError, match="rotor_inertia_kgm2"):
+        DeltaMechanism(rotor_inertia_kgm2=-1.0)
