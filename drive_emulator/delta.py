@@ -237,20 +237,77 @@ class DeltaMechanism:
         self.omega_radps = np.zeros(3)
         self.time_s = 0.0
 
-    def derivative(self, theta_rad: np.ndarray, omega_radps: np.ndarray, tau_nm: np.ndarray):
-        return omega_radps, self.robot.forward_dynamics(theta_rad, omega_radps, tau_nm,
-                                                         self.rotor_inertia_kgm2)
+        robot = self.robot
+        geom = robot.geometry
+        gam = [-math.pi / 6.0 + 2.0 * math.pi * i / 3.0 for i in range(3)]
+        self._cos_g = tuple(math.cos(g) for g in gam)
+        self._sin_g = tuple(math.sin(g) for g in gam)
+        self._e = geom.offset_m
+        self._l1 = geom.proximal_m
+        self._l2 = geom.distal_m
+        self._m = robot.plate_mass_kg
+        self._i_tot = robot.link_inertia_kgm2 + robot.inertia.reduction ** 2 * self.rotor_inertia_kgm2
+        self._mr_g = robot.link_mass_radius_kgm * robot.inertia.gravity_mps2
+        self._g = robot.inertia.gravity_mps2
+
+    def derivative(self, th, w, tau) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(th', th'') for link angles, speeds and torques (3 floats each): eq. 9 in plain floats.
+
+        The fast twin of ``DeltaRobot.forward_dynamics`` (tested to agree): with W the matrix of
+        rows w_i, k_i = l1 w_i . u_i' and q_i = l1 th_i'^2 w_i . u_i + |r' - l1 th_i' u_i'|^2 / l2,
+        the constraints give W r' = k th' and W r'' = k th'' - q, so with D = diag(k) and
+        A = (W W^T)^-1: (I E + m D A D) th'' = tau + m D A q - m g D W^-T z + m_A r_A g cos th.
+        """
+        l1, l2, e = self._l1, self._l2, self._e
+        cg, sg = self._cos_g, self._sin_g
+        c = []
+        u = []
+        du = []
+        for i in range(3):
+            ct, st = math.cos(th[i]), math.sin(th[i])
+            u.append((ct * cg[i], ct * sg[i], -st))
+            du.append((-st * cg[i], -st * sg[i], -ct))
+            c.append((e * cg[i] + l1 * ct * cg[i], e * sg[i] + l1 * ct * sg[i], -l1 * st))
+        r = _trilaterate(c, l2)
+        wv = [tuple((r[k] - c[i][k]) / l2 for k in range(3)) for i in range(3)]
+        kk = [l1 * _dot(wv[i], du[i]) for i in range(3)]
+        winv = _inv3(wv)                                       # W^-1 (columns: W^-T rows)
+        rhs_v = [kk[i] * w[i] for i in range(3)]
+        rd = [_dot(winv[k], rhs_v) for k in range(3)]          # r' = W^-1 k th'
+        q = []
+        for i in range(3):
+            rel = [rd[k] - l1 * w[i] * du[i][k] for k in range(3)]
+            q.append(l1 * w[i] * w[i] * _dot(wv[i], u[i]) + _dot(rel, rel) / l2)
+        # A = W^-T W^-1, (A)_ij = sum_k winv[k][i] winv[k][j]
+        a = [[sum(winv[k][i] * winv[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+        m = self._m
+        mat = [[m * kk[i] * a[i][j] * kk[j] + (self._i_tot if i == j else 0.0) for j in range(3)]
+               for i in range(3)]
+        b = []
+        for i in range(3):
+            aq = a[i][0] * q[0] + a[i][1] * q[1] + a[i][2] * q[2]
+            b.append(tau[i] + m * kk[i] * aq - m * self._g * kk[i] * winv[2][i]
+                     + self._mr_g * math.cos(th[i]))
+        minv = _inv3(mat)
+        return tuple(w), tuple(_dot(minv[i], b) for i in range(3))
 
     def step(self, dt_s: float, tau_nm) -> None:
         """One classic Runge-Kutta step of ``dt_s`` with the link torques held."""
-        tau = np.asarray(tau_nm, dtype=float)
-        th, w = self.theta_rad, self.omega_radps
-        k1t, k1w = self.derivative(th, w, tau)
-        k2t, k2w = self.derivative(th + 0.5 * dt_s * k1t, w + 0.5 * dt_s * k1w, tau)
-        k3t, k3w = self.derivative(th + 0.5 * dt_s * k2t, w + 0.5 * dt_s * k2w, tau)
-        k4t, k4w = self.derivative(th + dt_s * k3t, w + dt_s * k3w, tau)
-        self.theta_rad = th + dt_s / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
-        self.omega_radps = w + dt_s / 6.0 * (k1w + 2 * k2w + 2 * k3w + k4w)
+        tau = tuple(float(t) for t in tau_nm)
+        th = tuple(float(t) for t in self.theta_rad)
+        w = tuple(float(t) for t in self.omega_radps)
+        d = self.derivative
+        h = 0.5 * dt_s
+        k1t, k1w = d(th, w, tau)
+        k2t, k2w = d([th[i] + h * k1t[i] for i in range(3)], [w[i] + h * k1w[i] for i in range(3)], tau)
+        k3t, k3w = d([th[i] + h * k2t[i] for i in range(3)], [w[i] + h * k2w[i] for i in range(3)], tau)
+        k4t, k4w = d([th[i] + dt_s * k3t[i] for i in range(3)], [w[i] + dt_s * k3w[i] for i in range(3)],
+                     tau)
+        s6 = dt_s / 6.0
+        self.theta_rad = np.array([th[i] + s6 * (k1t[i] + 2 * k2t[i] + 2 * k3t[i] + k4t[i])
+                                   for i in range(3)])
+        self.omega_radps = np.array([w[i] + s6 * (k1w[i] + 2 * k2w[i] + 2 * k3w[i] + k4w[i])
+                                     for i in range(3)])
         self.time_s += dt_s
 
     def motor_rad(self) -> np.ndarray:
@@ -273,3 +330,43 @@ class DeltaMechanism:
             self.omega_radps @ self.omega_radps)
         return (float(self.robot.kinetic_energy(r, v)) + rotors
                 + float(self.robot.potential_energy(self.theta_rad)))
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _inv3(m) -> list[list[float]]:
+    """Inverse of a 3 x 3 matrix (rows) by its adjugate."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    co = (e * i - f * h, f * g - d * i, d * h - e * g)
+    det = a * co[0] + b * co[1] + c * co[2]
+    if det == 0.0 or not math.isfinite(det):
+        raise DeltaModelError("singular pose: the Delta robot's constraint matrix is not invertible")
+    r = 1.0 / det
+    return [[co[0] * r, (c * h - b * i) * r, (b * f - c * e) * r],
+            [co[1] * r, (a * i - c * g) * r, (c * d - a * f) * r],
+            [co[2] * r, (b * g - a * h) * r, (a * e - b * d) * r]]
+
+
+def _trilaterate(c, radius: float) -> tuple[float, float, float]:
+    """The lower point at ``radius`` from the three points c (the forward position, eq. 16)."""
+    ex = [c[1][k] - c[0][k] for k in range(3)]
+    dd = math.sqrt(_dot(ex, ex))
+    ex = [v / dd for v in ex]
+    t3 = [c[2][k] - c[0][k] for k in range(3)]
+    i = _dot(ex, t3)
+    ey = [t3[k] - i * ex[k] for k in range(3)]
+    jn = math.sqrt(_dot(ey, ey))
+    if jn <= 1e-12:
+        raise DeltaModelError("the three elbows are collinear: no unique plate position")
+    ey = [v / jn for v in ey]
+    ez = [ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2], ex[0] * ey[1] - ex[1] * ey[0]]
+    j = _dot(ey, t3)
+    x = dd / 2.0
+    y = (i * i + j * j) / (2.0 * j) - i * x / j
+    z2 = radius * radius - x * x - y * y
+    if z2 < 0:
+        raise DeltaModelError("the link angles cannot be assembled (the distal links do not meet)")
+    z = math.sqrt(z2) * (-1.0 if ez[2] > 0 else 1.0)
+    return tuple(c[0][k] + x * ex[k] + y * ey[k] + z * ez[k] for k in range(3))

@@ -178,3 +178,16 @@ def test_mechanism_holds_still_under_the_gravity_torques():
 def test_mechanism_refuses_a_negative_rotor_inertia():
     with pytest.raises(DeltaModelError, match="rotor_inertia_kgm2"):
         DeltaMechanism(rotor_inertia_kgm2=-1.0)
+
+
+def test_mechanism_fast_derivative_agrees_with_the_numpy_forward_dynamics():
+    r, _, _ = random_states(40, seed=11)
+    rng = np.random.default_rng(12)
+    mech = DeltaMechanism()
+    for k in range(len(r)):
+        th = ROBOT.inverse_kinematics(r[k])
+        w, tau = rng.normal(0.0, 2.0, 3), rng.normal(0.0, 20.0, 3)
+        thd, thdd = mech.derivative(th, w, tau)
+        assert thd == tuple(w)
+        ref = ROBOT.forward_dynamics(th, w, tau, mech.rotor_inertia_kgm2)
+        assert np.allclose(thdd, ref, rtol=1e-10, atol=1e-10 * np.max(np.abs(ref)))
