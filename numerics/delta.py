@@ -103,6 +103,11 @@ def _as_points(r: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
+def _mm(point_m: np.ndarray) -> str:
+    """A point [m] as "(x, y, z) mm" for a message (plain floats: no numpy overflow warning)."""
+    return "(" + ", ".join(f"{float(v) * 1e3:.1f}" for v in point_m) + ") mm"
+
+
 def arm_unit_vectors(theta_rad: np.ndarray) -> np.ndarray:
     """u_i of eq. 2 for angles of shape (..., 3): shape (..., 3 chains, 3 components)."""
     th = _as_points(theta_rad, "theta_rad")
@@ -133,6 +138,12 @@ def inverse_kinematics(geom: DeltaGeometry, r_m: np.ndarray) -> np.ndarray:
     A point no chain can reach raises ``KinematicsError`` naming it.
     """
     r = _as_points(r_m, "r_m")
+    reach = geom.offset_m + geom.proximal_m + geom.distal_m  # |r| <= e + l1 + l2 on every chain
+    far = np.max(np.abs(r), axis=-1) > reach
+    if np.any(far):
+        first = r.reshape(-1, 3)[int(np.argmax(far.reshape(-1)))]
+        raise KinematicsError(f"plate position {_mm(first)} is outside the Delta robot's workspace "
+                              f"(beyond its reach of {reach * 1e3:.0f} mm)")
     d = r[..., None, :] - geom.base_offsets()               # r - e_i, shape (..., 3, 3)
     g = chain_azimuths_rad()
     l1, l2 = geom.proximal_m, geom.distal_m
@@ -143,11 +154,20 @@ def inverse_kinematics(geom: DeltaGeometry, r_m: np.ndarray) -> np.ndarray:
     ratio = -gg / np.where(rr > 0, rr, 1.0)
     if np.any(rr <= 0) or np.any(np.abs(ratio) > 1.0):
         bad = np.argwhere(np.any((rr <= 0) | (np.abs(ratio) > 1.0), axis=-1).reshape(-1))
-        first = r.reshape(-1, 3)[int(bad[0][0])] * 1e3
-        raise KinematicsError(f"plate position ({first[0]:.1f}, {first[1]:.1f}, {first[2]:.1f}) mm "
-                              "is outside the Delta robot's workspace")
-    th = np.arctan2(e, f) + np.arccos(ratio)
-    return (th + math.pi) % (2.0 * math.pi) - math.pi
+        first = r.reshape(-1, 3)[int(bad[0][0])]
+        raise KinematicsError(f"plate position {_mm(first)} is outside the Delta robot's workspace")
+    th = (np.arctan2(e, f) + np.arccos(ratio) + math.pi) % (2.0 * math.pi) - math.pi
+    # the plate hangs below the elbows: the branch the forward kinematics takes, so that every
+    # pose accepted here comes back from forward_kinematics (a point above the base would give
+    # the arms pointing upwards, a pose the robot cannot reach from the lower one)
+    c = elbow_positions(geom, th)
+    n = np.cross(c[..., 1, :] - c[..., 0, :], c[..., 2, :] - c[..., 0, :])
+    side = np.sum((r - c[..., 0, :]) * n, axis=-1) * np.sign(n[..., 2])
+    if np.any(side >= 0):
+        first = r.reshape(-1, 3)[int(np.argmax((side >= 0).reshape(-1)))]
+        raise KinematicsError(f"plate position {_mm(first)} is not below the elbows: outside the "
+                              "Delta robot's workspace")
+    return th
 
 
 def forward_kinematics(geom: DeltaGeometry, theta_rad: np.ndarray) -> np.ndarray:

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from numerics.delta import (DeltaGeometry, KinematicsError, chain_azimuths_rad, forward_kinematics,
                             inverse_kinematics, jacobian, jacobian_dot, joint_acceleration,
@@ -100,6 +102,13 @@ def test_point_outside_the_workspace_names_it_in_mm():
         inverse_kinematics(GEOM, np.array([[0.0, 0.0, -0.9], [0.0, 0.0, -2.0]]))
 
 
+def test_point_above_the_elbows_is_refused_not_mirrored():
+    """The arms could reach (0, 0, +1 m) pointing upwards, but the forward kinematics (the plate
+    below the elbows) would never give it back: found by the property test below."""
+    with pytest.raises(KinematicsError, match="not below the elbows"):
+        inverse_kinematics(GEOM, np.array([0.0, 0.0, 1.0]))
+
+
 def test_bad_shapes_and_values_are_refused():
     with pytest.raises(KinematicsError, match="3 components"):
         inverse_kinematics(GEOM, np.zeros(2))
@@ -109,3 +118,25 @@ def test_bad_shapes_and_values_are_refused():
         DeltaGeometry(base_radius_m=0.05, plate_radius_m=0.05)
     with pytest.raises(KinematicsError, match="> 0"):
         DeltaGeometry(proximal_m=-1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(radius=st.floats(0.0, 0.35), azimuth=st.floats(0.0, 2 * math.pi), z=st.floats(-1.0, -0.8))
+def test_round_trip_holds_anywhere_in_the_workspace_cylinder(radius, azimuth, z):
+    r = np.array([radius * math.cos(azimuth), radius * math.sin(azimuth), z])
+    assert np.max(np.abs(forward_kinematics(GEOM, inverse_kinematics(GEOM, r)) - r)) * 1e3 < 1e-9
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=3, max_size=3))
+def test_any_point_gives_angles_or_the_workspace_error(xyz):
+    """Outside input: every point either has finite angles that close the chains or raises
+    KinematicsError (never an overflow or invalid-value warning, a NaN or another exception)."""
+    r = np.array(xyz)
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        try:
+            theta = inverse_kinematics(GEOM, r)
+        except KinematicsError:
+            return
+    assert np.all(np.isfinite(theta))
+    assert np.max(np.abs(forward_kinematics(GEOM, theta) - r)) < 1e-6
