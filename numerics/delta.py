@@ -199,7 +199,10 @@ def forward_kinematics(geom: DeltaGeometry, theta_rad: np.ndarray) -> np.ndarray
     for _ in range(2):                                      # Newton on the three sphere equations
         d = r[..., None, :] - c
         res = 0.5 * (np.sum(d * d, axis=-1) - geom.distal_m ** 2)
-        r = r - np.linalg.solve(d, res[..., None])[..., 0]
+        try:
+            r = r - np.linalg.solve(d, res[..., None])[..., 0]
+        except np.linalg.LinAlgError as exc:         # the plate in the elbows' plane
+            raise KinematicsError("singular pose: the distal links lie in one plane") from exc
     return r
 
 

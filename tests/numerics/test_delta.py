@@ -140,3 +140,18 @@ def test_any_point_gives_angles_or_the_workspace_error(xyz):
             return
     assert np.all(np.isfinite(theta))
     assert np.max(np.abs(forward_kinematics(GEOM, theta) - r)) < 1e-6
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-math.pi, math.pi), min_size=3, max_size=3))
+def test_any_angles_give_a_closed_pose_or_the_assembly_error(angles):
+    theta = np.array(angles)
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        try:
+            r = forward_kinematics(GEOM, theta)
+        except KinematicsError:
+            return
+    c = GEOM.base_offsets() + GEOM.proximal_m * np.stack(
+        [np.cos(theta) * np.cos(chain_azimuths_rad()), np.cos(theta) * np.sin(chain_azimuths_rad()),
+         -np.sin(theta)], axis=1)
+    assert np.allclose(np.linalg.norm(r - c, axis=1), GEOM.distal_m, rtol=0, atol=1e-9)
