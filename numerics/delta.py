@@ -133,7 +133,7 @@ def elbow_positions(geom: DeltaGeometry, theta_rad: np.ndarray) -> np.ndarray:
 
 
 def inverse_kinematics(geom: DeltaGeometry, r_m: np.ndarray) -> np.ndarray:
-    """Plate positions (..., 3) [m] -> motor-side link angles (..., 3) [rad], elbows outwards.
+    """Plate positions (..., 3) [m] -> proximal link angles (..., 3) [rad], elbows outwards.
 
     A point no chain can reach raises ``KinematicsError`` naming it.
     """
@@ -171,7 +171,7 @@ def inverse_kinematics(geom: DeltaGeometry, r_m: np.ndarray) -> np.ndarray:
 
 
 def forward_kinematics(geom: DeltaGeometry, theta_rad: np.ndarray) -> np.ndarray:
-    """Motor-side link angles (..., 3) [rad] -> plate positions (..., 3) [m] (the lower
+    """Proximal link angles (..., 3) [rad] -> plate positions (..., 3) [m] (the lower
     intersection of the three spheres), refined by two Newton steps on |r - c_i| = l2."""
     c = elbow_positions(geom, theta_rad)                    # (..., 3, 3)
     c1, c2, c3 = c[..., 0, :], c[..., 1, :], c[..., 2, :]
