@@ -1,0 +1,88 @@
+"""The Delta machine (drive_emulator.delta_machine): three section-3 drives on the Delta mechanism.
+
+References: ``ZhaoDrive`` (the single drive discretised exactly by the matrix exponential) where
+the mechanism reduces to a constant inertia; the static torques of eq. 9 for the start; the
+encoder's quantum."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drive_emulator.delta import DeltaInertia, DeltaModelError, DeltaRobot
+from drive_emulator.delta_machine import DeltaMachine
+from drive_emulator.zhao import ZhaoDrive
+
+
+def test_with_a_massless_plate_each_axis_is_the_zhao_drive_with_the_link_inertia():
+    """Plate and rods of 1e-12 kg, no gravity: the axes decouple and each motor carries the
+    constant I_A / j^2, so each must answer a velocity step as ZhaoDrive with that load."""
+    robot = DeltaRobot(inertia=DeltaInertia(platform_kg=1e-12, payload_kg=0.0, distal_rods_kg=1e-12,
+                                            gravity_mps2=0.0))
+    machine = DeltaMachine(robot=robot)
+    load = robot.link_inertia_kgm2 / robot.inertia.reduction ** 2
+    cmd = (10.0, -5.0, 3.0)
+    refs = [ZhaoDrive(rate_hz=8000.0, noise_radps=0.0, load_inertia_kgm2=load) for _ in cmd]
+    worst = peak = 0.0
+    for _ in range(40):                                        # 40 SYNCs of 1 ms
+        machine.step_sync(cmd, 1e-3)
+        for _ in range(8):
+            ref = [d.step(c) for d, c in zip(refs, cmd)]
+        got = machine.motor_velocity_radps()
+        worst = max(worst, max(abs(g - r) for g, r in zip(got, ref)))
+        peak = max(peak, max(abs(r) for r in ref))
+    assert peak > 10.0                                          # it moved (and overshot)
+    assert worst < 1e-5 * peak
+    assert machine.time_s == pytest.approx(0.040)
+
+
+def test_zero_commands_hold_the_robot_still_against_gravity():
+    machine = DeltaMachine(plate_m=(0.12, -0.08, -0.95))
+    start = machine.link_rad()
+    hold = DeltaRobot().inverse_dynamics(np.array([0.12, -0.08, -0.95]), np.zeros(3), np.zeros(3))
+    assert machine.motor_torque_nm() == pytest.approx(tuple(hold / (14.0)), rel=1e-12)
+    for _ in range(20):
+        machine.step_sync((0.0, 0.0, 0.0), 1e-3)
+    assert max(abs(a - b) for a, b in zip(machine.link_rad(), start)) < 1e-9
+    assert machine.plate_m() == pytest.approx([0.12, -0.08, -0.95], abs=1e-9)
+
+
+def test_velocity_loops_hold_the_other_axes_while_one_moves():
+    """Arm 1 accelerates: through the mechanism it drags arms 2 and 3 (their loops see a
+    disturbance, by symmetry the same on both), and the velocity integrators settle all three.
+    With the load of about 3 J' the Table 3 loop (tuned for the bare rotor) rings at about 15 Hz,
+    so the settling takes 150 ms."""
+    machine = DeltaMachine()
+    dragged = 0.0
+    for _ in range(150):
+        machine.step_sync((20.0, 0.0, 0.0), 1e-3)
+        w = machine.motor_velocity_radps()
+        dragged = max(dragged, abs(w[1]))
+        assert w[1] == pytest.approx(w[2], rel=1e-9, abs=1e-12)
+    assert dragged > 0.05 * 20.0                               # the coupling is felt
+    assert w[0] == pytest.approx(20.0, rel=0.03)
+    assert abs(w[1]) < 0.03 * 20.0
+    # the plate moved where arm 1 alone takes it: dr = J^-1 dtheta with the others near still
+    assert machine.link_rad()[0] - DeltaMachine().link_rad()[0] > 0.02
+
+
+def test_motor_angles_are_the_encoder_counts_of_j_times_the_link_angle():
+    machine = DeltaMachine(plate_m=(0.05, 0.1, -0.85))
+    quantum = 2 * math.pi / (1 << 20)
+    for got, th in zip(machine.motor_rad(), machine.link_rad()):
+        assert abs(got - 14.0 * th) <= 0.5 * quantum + 1e-15
+    assert machine.motor_counts() == tuple(round(m / quantum) for m in machine.motor_rad())
+
+
+def test_bad_commands_and_periods_are_refused():
+    machine = DeltaMachine()
+    with pytest.raises(DeltaModelError, match="three finite velocity commands"):
+        machine.step((1.0, 2.0))
+    with pytest.raises(DeltaModelError, match="three finite velocity commands"):
+        machine.step((1.0, math.nan, 0.0))
+    with pytest.raises(DeltaModelError, match="SYNC period"):
+        machine.step_sync((0.0, 0.0, 0.0), 0.0)
+    with pytest.raises(DeltaModelError, match="servo_rate_hz"):
+        DeltaMachine(servo_rate_hz=-1.0)
