@@ -52,7 +52,7 @@ def test_zero_commands_hold_the_robot_still_against_gravity():
 def test_velocity_loops_hold_the_other_axes_while_one_moves():
     """Arm 1 accelerates: through the mechanism it drags arms 2 and 3 (their loops see a
     disturbance, by symmetry the same on both), and the velocity integrators settle all three.
-    With the load of about 3 J' the Table 3 loop (tuned for the bare rotor) rings at about 15 Hz,
+    With the load of about 3 J' the Table 3 loop (tuned for the bare rotor) rings at about 10 Hz,
     so the settling takes 150 ms."""
     machine = DeltaMachine()
     dragged = 0.0

@@ -1,6 +1,6 @@
 """Delta robot figures: the kinematics over many poses at once, the eq. 19 mass matrix, and the
-three-axis mechanism's Runge-Kutta step (the cost a Delta machine of three drives pays per
-servo step)."""
+three-axis mechanism's Runge-Kutta step, and the machine of three drives on it (8 kHz, CSV at a
+1 ms SYNC) in simulated seconds per wall second."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from drive_emulator.delta import DeltaMechanism, DeltaRobot
+from drive_emulator.delta_machine import DeltaMachine
 from numerics.delta import DeltaGeometry, forward_kinematics, inverse_kinematics
 from tools.model.adept import table4_cycles
 
@@ -37,6 +38,12 @@ def run(quick: bool) -> dict:
     hold = robot.inverse_dynamics(mech.plate_m(), np.zeros(3), np.zeros(3))
     steps = 200 if quick else 1000
     step_us = _per_call_us(lambda: mech.step(2.5e-4, hold), steps)
+    machine = DeltaMachine(robot)
+    syncs = 20 if quick else 100
+    t0 = time.perf_counter()
+    for _ in range(syncs):
+        machine.step_sync((5.0, -3.0, 1.0), 1e-3)
+    machine_rate = syncs * 1e-3 / (time.perf_counter() - t0)
     return {
         "inverse_kinematics_us_per_pose": ik_us,
         "forward_kinematics_us_per_pose": fk_us,
@@ -44,4 +51,5 @@ def run(quick: bool) -> dict:
         "table4_cycles_sampled_ms": cycles_ms,
         "mechanism_rk4_step_us": step_us,
         "mechanism_sim_s_per_wall_s_at_4khz": 250.0 / step_us,
+        "machine_sim_s_per_wall_s": machine_rate,     # three drives + mechanism at 8 kHz, CSV 1 ms
     }
