@@ -11,7 +11,7 @@ from tools.emulated import delta_inertia
 
 def test_script_writes_the_png_and_reports_the_inertia_per_cycle_and_motor(tmp_path, capsys):
     out = tmp_path / "inertia.png"
-    assert delta_inertia.main(["--out", str(out), "--json"]) == 0
+    assert delta_inertia.main(["--out", str(out), "--json", "--grid", "21"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     data = json.loads(capsys.readouterr().out)
     # I_A / j^2 by hand from Table 2: (0.0422 + 14^2 6.25e-4 + 2/3 0.773 0.375^2) / 14^2
@@ -29,6 +29,8 @@ def test_script_writes_the_png_and_reports_the_inertia_per_cycle_and_motor(tmp_p
     assert m0[1]["max_kgm2"] != pytest.approx(m0[0]["max_kgm2"], rel=1e-3)
 
 
-def test_script_refuses_a_missing_folder(tmp_path, capsys):
+def test_script_refuses_a_missing_folder_and_a_coarse_grid(tmp_path, capsys):
     assert delta_inertia.main(["--out", str(tmp_path / "no" / "x.png")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    assert delta_inertia.main(["--grid", "3"]) == 2
+    assert "--grid" in capsys.readouterr().err

@@ -57,14 +57,14 @@ def summary(robot: DeltaRobot, cycles: list[AdeptCycle]) -> dict:
     return out
 
 
-def write_figure(path: Path, robot: DeltaRobot, cycles: list[AdeptCycle]) -> None:
+def write_figure(path: Path, robot: DeltaRobot, cycles: list[AdeptCycle], grid: int = 121) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from tools.logs.atomic import atomic_output
 
-    xx, yy, inertia = mid_plane_inertia(robot)
+    xx, yy, inertia = mid_plane_inertia(robot, points=grid)
     fig = plt.figure(figsize=(12, 5.5))
     ax = fig.add_subplot(1, 2, 1)
     cs = ax.contourf(xx * 1e3, yy * 1e3, inertia * E4, levels=20, cmap="viridis")
@@ -103,7 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None,
                         help="PNG file to write (left out: no figure, figures only)")
     parser.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    parser.add_argument("--grid", type=int, default=121,
+                        help="points per side of the mid-plane map (default 121, at least 11)")
     args = parser.parse_args(argv)
+    if args.grid < 11:
+        print("error: --grid must be at least 11 points", file=sys.stderr)
+        return 2
     robot = DeltaRobot()
     cycles = table4_cycles()
     data = summary(robot, cycles)
@@ -111,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.out.parent.is_dir():
             print(f"error: the folder {args.out.parent} does not exist", file=sys.stderr)
             return 2
-        write_figure(args.out, robot, cycles)
+        write_figure(args.out, robot, cycles, args.grid)
         data["figure"] = str(args.out)
     if args.json:
         print(json.dumps(data, indent=2))
