@@ -16,12 +16,23 @@ eq. 19 and the coupling to the other two at every servo step, where the paper's 
 replaces J' by J' + I_L(i, i). The state (th, th', i, z) is integrated by classic Runge-Kutta at
 the servo rate (8 kHz, the zhao axis's rate) with the velocity commands held.
 
-The drives are velocity-mode amplifiers, as on the paper's prototype (the NI motion controller
-closes the PD + feed-forward position loop, Fig. 3): ``step_sync(vel_cmd_radps, period_s)`` is one
-SYNC period of cyclic synchronous velocity, the three commands taking effect together and held
-over the period; the motor angles are sampled at its end, quantised by each encoder. This is the
-interface of the multi-axis machines of issue 16 (``n_axes``, ``step_sync``, ``motor_rad``,
-``motor_counts``, ``time_s``) with velocity set-points where the SCARA's drives take positions.
+Two ways to drive it, one SYNC period per call; the angles are sampled at the end of the period,
+quantised by each encoder:
+
+* ``step_sync_velocity(vel_cmd_radps, period_s)``: cyclic synchronous velocity, the amplifiers
+  as on the paper's prototype (the motion controller closes the position loop); the three motor
+  commands take effect together and are held over the period.
+* ``step_sync(targets_rad, period_s)``: cyclic synchronous position, the interface of issue 16's
+  ``drive_emulator.machine`` (``n_axes``, ``step_sync``, ``motor_counts``, ``arm_counts``, a
+  ``plant`` with ``joints[j].node_id / gear_ratio / encoder_counts_per_rev``). The targets are
+  link angles [rad]; each drive interpolates its target linearly over the period and closes the
+  paper's PD + acceleration feed-forward law (Fig. 3) at the servo rate, in link radians,
+
+      vel_cmd = j limit(Kp (u - th) + Kd (u' - th') + Kaff u''),
+
+  with u' the target's slope over the period and u'' its second difference over the last two
+  periods (the drive sees targets, not the generator's acceleration). The gains are the plant's
+  (``DeltaPlant.kp_per_s``, ``kd``, ``kaff_s``), the same on the three axes as in the paper.
 
 At start the machine is at rest at the given plate position with each velocity integrator
 holding its axis against gravity (the currents of the static torques), so a zero command keeps
@@ -31,48 +42,111 @@ it still.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from drive_emulator.delta import DeltaMechanism, DeltaModelError, DeltaRobot
 from drive_emulator.zhao import ZhaoParams
 
-__all__ = ["DeltaMachine", "DELTA_SERVO_RATE_HZ"]
+__all__ = ["DeltaMachine", "DeltaPlant", "DeltaJoint", "DELTA_SERVO_RATE_HZ"]
 
 DELTA_SERVO_RATE_HZ = 8000.0        # as the single zhao axis (ZHAO_SERVO_RATE_HZ)
+
+
+@dataclass(frozen=True, slots=True)
+class DeltaJoint:
+    """One axis's drive as a multi-node machine reads it (issue 16's ``plant.joints[j]``).
+
+    ``gear_ratio`` is the robot's reduction j (Table 2) and must equal it; the encoders count
+    motor turns (0x6064) and, for the external scale of ``arm_counts``, link turns.
+    """
+
+    node_id: int = 1
+    gear_ratio: float = 14.0
+    encoder_counts_per_rev: int = 1 << 20
+    arm_encoder_counts_per_rev: int = 1 << 23
+
+
+def _default_delta_joints() -> tuple[DeltaJoint, DeltaJoint, DeltaJoint]:
+    return (DeltaJoint(node_id=1), DeltaJoint(node_id=2), DeltaJoint(node_id=3))
+
+
+@dataclass(frozen=True)
+class DeltaPlant:
+    """The emulated Delta robot: mechanism, drives, position-loop gains and node ids.
+
+    =====================  =====  ==========  ==============================================
+    field                  unit   default     meaning
+    =====================  =====  ==========  ==============================================
+    robot                  -      Tables 1-2  ``DeltaRobot``
+    drive                  -      Table 3     ``ZhaoParams`` of the three amplifiers
+    joints                 -      nodes 1-3   ``DeltaJoint`` per axis (node id, encoders)
+    kp_per_s               1/s    15          CSP position gain Kp: not in the paper (its 5
+                                              is in the NI controller's units); a quarter of
+                                              the loaded velocity loop's ~10 Hz ring, the
+                                              usual position-below-velocity rule
+    kd                     -      0           CSP error-rate gain Kd
+    kaff_s                 s      0           CSP acceleration feed-forward Kaff
+    vel_limit_radps        rad/s  300         motor-side velocity command limit
+    servo_rate_hz          Hz     8000        integration and position-loop rate
+    =====================  =====  ==========  ==============================================
+    """
+
+    robot: DeltaRobot = field(default_factory=DeltaRobot)
+    drive: ZhaoParams = field(default_factory=ZhaoParams)
+    joints: tuple[DeltaJoint, ...] = field(default_factory=_default_delta_joints)
+    kp_per_s: float = 15.0
+    kd: float = 0.0
+    kaff_s: float = 0.0
+    vel_limit_radps: float = 300.0
+    servo_rate_hz: float = DELTA_SERVO_RATE_HZ
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return tuple(j.node_id for j in self.joints)
+
+    def validate(self) -> None:
+        if len(self.joints) != 3:
+            raise DeltaModelError(f"a Delta robot has 3 axes, the plant lists {len(self.joints)}")
+        ids = self.node_ids
+        if len(set(ids)) != 3 or not all(isinstance(i, int) and 1 <= i <= 127 for i in ids):
+            raise DeltaModelError(f"the three node ids must be distinct, 1..127: {ids}")
+        for j in self.joints:
+            if j.gear_ratio != self.robot.inertia.reduction:
+                raise DeltaModelError(f"node {j.node_id}: gear_ratio {j.gear_ratio} differs from the "
+                                      f"robot's reduction {self.robot.inertia.reduction}")
+            if not (isinstance(j.encoder_counts_per_rev, int) and j.encoder_counts_per_rev >= 16
+                    and isinstance(j.arm_encoder_counts_per_rev, int)
+                    and j.arm_encoder_counts_per_rev >= 16):
+                raise DeltaModelError(f"node {j.node_id}: encoder counts per turn must be integers >= 16")
+        for name in ("kp_per_s", "kd", "kaff_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise DeltaModelError(f"{name} must be finite and >= 0, got {v!r}")
+        for name in ("vel_limit_radps", "servo_rate_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise DeltaModelError(f"{name} must be finite and > 0, got {v!r}")
 
 
 class DeltaMachine:
     """Three section-3 drives on the Delta mechanism, stepped together at the servo rate.
 
-    =========================  =========  ==========  =========================================
-    argument                   unit       default     meaning
-    =========================  =========  ==========  =========================================
-    robot                      -          Tables 1-2  the mechanism (``DeltaRobot``)
-    drive                      -          Table 3     the servo amplifier (``ZhaoParams``), the
-                                                      same on the three axes; its rotor inertia
-                                                      J' turns rigidly with the link
-    plate_m                    m          (0,0,-0.9)  start position of the plate, at rest
-    servo_rate_hz              Hz         8000        integration rate
-    encoder_counts_per_rev     counts     2^20        motor encoder (as the single zhao axis)
-    =========================  =========  ==========  =========================================
+    ``plant`` (``DeltaPlant``) holds the robot, the amplifiers, the nodes and the CSP gains;
+    ``plate_m`` [m] is the start position, at rest.
     """
 
     n_axes = 3
 
-    def __init__(self, robot: DeltaRobot | None = None, drive: ZhaoParams | None = None,
-                 plate_m: tuple[float, float, float] = (0.0, 0.0, -0.9),
-                 servo_rate_hz: float = DELTA_SERVO_RATE_HZ,
-                 encoder_counts_per_rev: int = 1 << 20) -> None:
-        if not (math.isfinite(servo_rate_hz) and servo_rate_hz > 0):
-            raise DeltaModelError(f"servo_rate_hz must be > 0, got {servo_rate_hz!r}")
-        if not (isinstance(encoder_counts_per_rev, int) and encoder_counts_per_rev >= 16):
-            raise DeltaModelError("encoder_counts_per_rev must be an integer >= 16")
-        self.robot = robot or DeltaRobot()
-        self.drive = drive or ZhaoParams()
+    def __init__(self, plant: DeltaPlant | None = None,
+                 plate_m: tuple[float, float, float] = (0.0, 0.0, -0.9)) -> None:
+        self.plant = plant if plant is not None else DeltaPlant()
+        self.plant.validate()
+        self.robot = self.plant.robot
+        self.drive = self.plant.drive
         self.mech = DeltaMechanism(self.robot, self.drive.rotor_inertia_kgm2, plate_m)
-        self.dt_s = 1.0 / servo_rate_hz
-        self.encoder_counts_per_rev = encoder_counts_per_rev
+        self.dt_s = 1.0 / self.plant.servo_rate_hz
         self.time_s = 0.0
         d = self.drive
         self._j = self.robot.inertia.reduction
@@ -85,6 +159,16 @@ class DeltaMachine:
             self.integral_vs = [i * ui_per_a / d.speed_integral_kiv for i in self.current_a]
         else:
             self.integral_vs = [0.0, 0.0, 0.0]
+        start = self.link_rad()
+        self._targets = list(start)            # CSP: the last two SYNC targets [rad]
+        self._targets_prev = list(start)
+        self.saturated = [False, False, False]
+
+    def reset_targets(self, targets_rad) -> None:
+        """Make ``targets_rad`` the last CSP targets (no slope, no acceleration from them)."""
+        t = [float(v) for v in targets_rad]
+        self._targets = list(t)
+        self._targets_prev = list(t)
 
     # ---- the drives' electrical and velocity-loop part ------------------------------------------
     def _drive_rates(self, w_link, cur, integ, cmd):
@@ -128,25 +212,57 @@ class DeltaMachine:
         self.current_a, self.integral_vs = new[2], new[3]
         self.time_s += h
 
-    def step_sync(self, vel_cmd_radps, period_s: float) -> None:
+    def step_sync_velocity(self, vel_cmd_radps, period_s: float) -> None:
         """One SYNC period of CSV: the commands held over ``period_s`` (whole servo steps)."""
-        if not (math.isfinite(period_s) and period_s > 0):
-            raise DeltaModelError(f"the SYNC period must be > 0 s, got {period_s!r}")
-        n = max(1, int(round(period_s / self.dt_s)))
-        for _ in range(n):
+        for _ in range(self._servo_steps(period_s)):
             self.step(vel_cmd_radps)
 
-    # ---- what the drives measure ----------------------------------------------------------------
-    def motor_counts(self) -> tuple[int, int, int]:
-        """The three motor encoders [counts] (what 0x6064 carries)."""
-        cpr = self.encoder_counts_per_rev
-        return tuple(math.floor(self._j * th / (2 * math.pi) * cpr + 0.5)
-                     for th in self.mech.theta_rad)
+    def step_sync(self, targets_rad, period_s: float) -> None:
+        """One SYNC period of CSP: link-angle targets [rad], interpolated, PD + FF per servo step."""
+        n = self._servo_steps(period_s)
+        u1 = [float(v) for v in targets_rad]
+        if len(u1) != 3 or not all(math.isfinite(v) for v in u1):
+            raise DeltaModelError("the Delta machine takes three finite target angles [rad]")
+        p = self.plant
+        u0, um = self._targets, self._targets_prev
+        slope = [(u1[k] - u0[k]) / period_s for k in range(3)]
+        acc = [(u1[k] - 2.0 * u0[k] + um[k]) / (period_s * period_s) for k in range(3)]
+        lim = p.vel_limit_radps
+        for i in range(1, n + 1):
+            frac = i / n
+            th, w = self.mech.theta_rad, self.mech.omega_radps
+            cmd = []
+            for k in range(3):
+                u = u0[k] + (u1[k] - u0[k]) * frac
+                v = self._j * (p.kp_per_s * (u - th[k]) + p.kd * (slope[k] - w[k])
+                               + p.kaff_s * acc[k])
+                if v > lim or v < -lim:
+                    self.saturated[k] = True
+                    v = lim if v > 0 else -lim
+                cmd.append(v)
+            self.step(cmd)
+        self._targets_prev, self._targets = u0, u1
 
-    def motor_rad(self) -> tuple[float, float, float]:
+    def _servo_steps(self, period_s: float) -> int:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise DeltaModelError(f"the SYNC period must be > 0 s, got {period_s!r}")
+        return max(1, int(round(period_s / self.dt_s)))
+
+    # ---- what the drives measure ----------------------------------------------------------------
+    def motor_counts(self) -> tuple[int, ...]:
+        """The three motor encoders [counts] (what 0x6064 carries)."""
+        return tuple(math.floor(self._j * th / (2 * math.pi) * jp.encoder_counts_per_rev + 0.5)
+                     for th, jp in zip(self.mech.theta_rad, self.plant.joints))
+
+    def arm_counts(self) -> tuple[int, ...]:
+        """The link angles on an external scale [counts] (issue 16's arm-side object)."""
+        return tuple(math.floor(th / (2 * math.pi) * jp.arm_encoder_counts_per_rev + 0.5)
+                     for th, jp in zip(self.mech.theta_rad, self.plant.joints))
+
+    def motor_rad(self) -> tuple[float, ...]:
         """Motor shaft angles [rad], quantised by the encoders."""
-        cpr = self.encoder_counts_per_rev
-        return tuple(c * 2 * math.pi / cpr for c in self.motor_counts())
+        return tuple(c * 2 * math.pi / jp.encoder_counts_per_rev
+                     for c, jp in zip(self.motor_counts(), self.plant.joints))
 
     def motor_velocity_radps(self) -> tuple[float, float, float]:
         """True motor speeds [rad/s]."""

@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from drive_emulator.delta import DeltaMechanism, DeltaRobot
-from drive_emulator.delta_machine import DeltaMachine
+from drive_emulator.delta_machine import DeltaMachine, DeltaPlant
 from numerics.delta import DeltaGeometry, forward_kinematics, inverse_kinematics
 from tools.model.adept import table4_cycles
 
@@ -38,11 +38,11 @@ def run(quick: bool) -> dict:
     hold = robot.inverse_dynamics(mech.plate_m(), np.zeros(3), np.zeros(3))
     steps = 200 if quick else 1000
     step_us = _per_call_us(lambda: mech.step(2.5e-4, hold), steps)
-    machine = DeltaMachine(robot)
+    machine = DeltaMachine(DeltaPlant(robot=robot))
     syncs = 20 if quick else 100
     t0 = time.perf_counter()
     for _ in range(syncs):
-        machine.step_sync((5.0, -3.0, 1.0), 1e-3)
+        machine.step_sync_velocity((5.0, -3.0, 1.0), 1e-3)
     machine_rate = syncs * 1e-3 / (time.perf_counter() - t0)
     return {
         "inverse_kinematics_us_per_pose": ik_us,
