@@ -101,8 +101,10 @@ def test_csp_step_on_one_axis_converges_at_the_position_gain_and_holds_the_other
     """A 10 mrad link step on axis 1 under the P position loop (Kp = 15 /s) over the velocity PI:
     no steady-state error, the error decaying about as exp(-Kp t) (bound: twice that at 200 ms);
     axes 2 and 3, held at their targets, are pushed off them through the mechanism (the same on
-    both, by the robot's symmetry about chain 1's plane) and brought back by their loops."""
-    machine = DeltaMachine()
+    both, by the robot's symmetry about chain 1's plane) and brought back by their loops.
+    Stepped at 4 kHz to halve the test's time (the loop's fastest pole, ~1,800 rad/s, is still
+    well inside RK4's stability at 0.25 ms)."""
+    machine = DeltaMachine(DeltaPlant(servo_rate_hz=4000.0))
     start = np.array(machine.link_rad())
     target = start + np.array([0.01, 0.0, 0.0])
     errors = []
