@@ -42,92 +42,13 @@ it still.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from drive_emulator.delta import DeltaMechanism, DeltaModelError, DeltaRobot
-from drive_emulator.zhao import ZhaoParams
+from drive_emulator.delta import DeltaMechanism, DeltaModelError
+from drive_emulator.delta_plant import DELTA_SERVO_RATE_HZ, DeltaJoint, DeltaPlant
 
 __all__ = ["DeltaMachine", "DeltaPlant", "DeltaJoint", "DELTA_SERVO_RATE_HZ"]
-
-DELTA_SERVO_RATE_HZ = 8000.0        # as the single zhao axis (ZHAO_SERVO_RATE_HZ)
-
-
-@dataclass(frozen=True, slots=True)
-class DeltaJoint:
-    """One axis's drive as a multi-node machine reads it (issue 16's ``plant.joints[j]``).
-
-    ``gear_ratio`` is the robot's reduction j (Table 2) and must equal it; the encoders count
-    motor turns (0x6064) and, for the external scale of ``arm_counts``, link turns.
-    """
-
-    node_id: int = 1
-    gear_ratio: float = 14.0
-    encoder_counts_per_rev: int = 1 << 20
-    arm_encoder_counts_per_rev: int = 1 << 23
-
-
-def _default_delta_joints() -> tuple[DeltaJoint, DeltaJoint, DeltaJoint]:
-    return (DeltaJoint(node_id=1), DeltaJoint(node_id=2), DeltaJoint(node_id=3))
-
-
-@dataclass(frozen=True)
-class DeltaPlant:
-    """The emulated Delta robot: mechanism, drives, position-loop gains and node ids.
-
-    =====================  =====  ==========  ==============================================
-    field                  unit   default     meaning
-    =====================  =====  ==========  ==============================================
-    robot                  -      Tables 1-2  ``DeltaRobot``
-    drive                  -      Table 3     ``ZhaoParams`` of the three amplifiers
-    joints                 -      nodes 1-3   ``DeltaJoint`` per axis (node id, encoders)
-    kp_per_s               1/s    15          CSP position gain Kp: not in the paper (its 5
-                                              is in the NI controller's units); a quarter of
-                                              the loaded velocity loop's ~10 Hz ring, the
-                                              usual position-below-velocity rule
-    kd                     -      0           CSP error-rate gain Kd
-    kaff_s                 s      0           CSP acceleration feed-forward Kaff
-    vel_limit_radps        rad/s  300         motor-side velocity command limit
-    servo_rate_hz          Hz     8000        integration and position-loop rate
-    =====================  =====  ==========  ==============================================
-    """
-
-    robot: DeltaRobot = field(default_factory=DeltaRobot)
-    drive: ZhaoParams = field(default_factory=ZhaoParams)
-    joints: tuple[DeltaJoint, ...] = field(default_factory=_default_delta_joints)
-    kp_per_s: float = 15.0
-    kd: float = 0.0
-    kaff_s: float = 0.0
-    vel_limit_radps: float = 300.0
-    servo_rate_hz: float = DELTA_SERVO_RATE_HZ
-
-    @property
-    def node_ids(self) -> tuple[int, ...]:
-        return tuple(j.node_id for j in self.joints)
-
-    def validate(self) -> None:
-        if len(self.joints) != 3:
-            raise DeltaModelError(f"a Delta robot has 3 axes, the plant lists {len(self.joints)}")
-        ids = self.node_ids
-        if len(set(ids)) != 3 or not all(isinstance(i, int) and 1 <= i <= 127 for i in ids):
-            raise DeltaModelError(f"the three node ids must be distinct, 1..127: {ids}")
-        for j in self.joints:
-            if j.gear_ratio != self.robot.inertia.reduction:
-                raise DeltaModelError(f"node {j.node_id}: gear_ratio {j.gear_ratio} differs from the "
-                                      f"robot's reduction {self.robot.inertia.reduction}")
-            if not (isinstance(j.encoder_counts_per_rev, int) and j.encoder_counts_per_rev >= 16
-                    and isinstance(j.arm_encoder_counts_per_rev, int)
-                    and j.arm_encoder_counts_per_rev >= 16):
-                raise DeltaModelError(f"node {j.node_id}: encoder counts per turn must be integers >= 16")
-        for name in ("kp_per_s", "kd", "kaff_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise DeltaModelError(f"{name} must be finite and >= 0, got {v!r}")
-        for name in ("vel_limit_radps", "servo_rate_hz"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise DeltaModelError(f"{name} must be finite and > 0, got {v!r}")
 
 
 class DeltaMachine:

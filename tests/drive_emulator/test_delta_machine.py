@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from drive_emulator.delta import DeltaInertia, DeltaModelError, DeltaRobot
-from drive_emulator.delta_machine import DeltaJoint, DeltaMachine, DeltaPlant
+from drive_emulator.delta_machine import DeltaMachine
+from drive_emulator.delta_plant import DeltaJoint, DeltaPlant
 from drive_emulator.zhao import ZhaoDrive
 
 

@@ -9,7 +9,8 @@ import time
 import numpy as np
 
 from drive_emulator.delta import DeltaMechanism, DeltaRobot
-from drive_emulator.delta_machine import DeltaMachine, DeltaPlant
+from drive_emulator.delta_machine import DeltaMachine
+from drive_emulator.delta_plant import DeltaPlant
 from numerics.delta import DeltaGeometry, forward_kinematics, inverse_kinematics
 from tools.model.adept import table4_cycles
 
