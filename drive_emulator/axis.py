@@ -143,6 +143,12 @@ class AxisBase:
     def cmd_pos_mm(self) -> float:
         return self._pf
 
+    @property
+    def torque_command_pct(self) -> float:
+        """The torque the current loop is commanded, % rated (what the capture 0x2F31
+        records); an axis kind with filters after the demand overrides it."""
+        return self.trq_demand_pct
+
     def step(self) -> None:
         """One servo cycle."""
         self.run_steps(1)
