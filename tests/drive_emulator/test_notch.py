@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drive_emulator.axis import AxisMode, ServoAxis
-from drive_emulator.notch import notch_coefficients
+from drive_emulator.notch import notch_coefficients, notch_response_discrete
 from drive_emulator.param_store import read_params_file, write_params_file
 from drive_emulator.params import DriveParams, ParamError, params_from_raw, params_to_raw
 from drive_emulator.plant import Plant
@@ -243,3 +245,19 @@ def test_notch_coefficients_refuse_impossible_values():
         notch_coefficients(300.0, 0.0, 0.0, RATE_HZ)
     with pytest.raises(ValueError):
         notch_coefficients(300.0, 1.0, -5.0, RATE_HZ)
+
+
+@settings(max_examples=200)
+@given(f0=st.floats(50.0, 999.0), width=st.floats(0.05, 5.0), depth=st.floats(0.0, 99.9),
+       ratio=st.floats(0.05, 3.0))
+def test_notch_coefficients_are_the_prewarped_bilinear_map_for_any_setting(f0, width, depth,
+                                                                           ratio):
+    """The biquad of any allowed setting (frequency below Nyquist) evaluated on the unit circle
+    is the continuous notch at the prewarped frequency; unit gain at DC and Nyquist."""
+    f = min(f0 * ratio, 0.999 * RATE_HZ / 2)
+    c = notch_coefficients(f0, width, depth, RATE_HZ)
+    assert c is not None
+    expect = continuous_notch(prewarped(f, f0), f0, width, depth)
+    assert abs(notch_response_discrete(c, f, RATE_HZ) - expect) < 1e-7
+    assert abs(notch_response_discrete(c, 0.0, RATE_HZ) - 1.0) < 1e-9
+    assert abs(notch_response_discrete(c, RATE_HZ / 2, RATE_HZ) - 1.0) < 1e-6
