@@ -46,7 +46,8 @@ class CanPort:
             raise ProtocolError(f"COB-ID must be 11-bit (0..0x7FF), got 0x{can_id:X}")
         if len(data) > 8:
             raise ProtocolError(f"a classic CAN frame carries at most 8 bytes, got {len(data)}")
-        msg = can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
+        # a bytearray is kept as it is by can.Message: one copy of the caller's data, not two
+        msg = can.Message(arbitration_id=can_id, data=bytearray(data), is_extended_id=False)
         try:
             self.bus.send(msg)
         except can.CanError as exc:

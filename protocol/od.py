@@ -14,6 +14,7 @@ against a device thread that is calling :meth:`ObjectDictionary.set`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import struct
@@ -242,6 +243,11 @@ class ObjectDictionary:
         self._names: dict[str, tuple[int, int]] = {}
         self._readers: dict[tuple[int, int], Callable[[], object]] = {}
         self._writers: dict[tuple[int, int], list[Callable[[object], None]]] = {}
+        # per entry, precomputed when it is added (entries are frozen and never replaced):
+        # (readable, encode) for read_raw, so an SDO upload or a TPDO looks its entry up once
+        self._read_paths: dict[tuple[int, int], tuple[bool, Callable[[object], bytes]]] = {}
+        # and the entry when writable (else None) with its decode-and-check for write_raw
+        self._write_paths: dict[tuple[int, int], tuple[OdEntry | None, Callable[[bytes], object]]] = {}
         self._lock = threading.RLock()
 
     # --- building --------------------------------------------------------------
@@ -299,6 +305,8 @@ class ObjectDictionary:
                                  f"0x{key[0]:04X}:{key[1]:02X}") from None
         self._entries[key] = entry
         self._values[key] = entry.default
+        self._read_paths[key] = (entry.readable, self._encoder(entry))
+        self._write_paths[key] = (entry if entry.writable else None, self._decoder(entry))
         self._names.setdefault(dotted, key)
         self._names.setdefault(entry.name, key)
 
@@ -368,6 +376,51 @@ class ObjectDictionary:
             return encode_value(entry.data_type, value)
         except FrameError as exc:
             raise SdoAbortError(SdoAbortCode.VALUE_RANGE, entry.index, entry.subindex, str(exc)) from None
+
+    def _encoder(self, entry: OdEntry) -> Callable[[object], bytes]:
+        """``encode`` for one entry. For the integer types a plain int in range is packed
+        directly (what encode_value does for it, without its type dispatch); any other value
+        (bool, numpy scalar, out of range) takes :meth:`encode`, with its checks and aborts."""
+        general = functools.partial(self.encode, entry)
+        limits = _INTEGER_LIMITS.get(entry.data_type)
+        if limits is None:
+            return general
+        lo, hi = limits
+        pack = _FIXED_STRUCTS[entry.data_type].pack
+
+        def encode_int(value: object) -> bytes:
+            if type(value) is int and lo <= value <= hi:
+                return pack(value)
+            return general(value)
+
+        return encode_int
+
+    def _decoder(self, entry: OdEntry) -> Callable[[bytes], object]:
+        """Decode and check (type, range, allowed values) the bytes of a remote write to one
+        entry. For the integer types the bytes of the right length are unpacked directly (an
+        unpacked value is always within its type) and a value that passes min, max and the
+        allowed values is returned; any other case takes :meth:`decode` and
+        :meth:`_check_value`, which raise their aborts."""
+        def general(data: bytes) -> object:
+            value = self.decode(entry, data)
+            self._check_value(entry, value)
+            return value
+
+        if entry.data_type not in _INTEGER_LIMITS:
+            return general
+        fmt = _FIXED_STRUCTS[entry.data_type]
+        size, unpack = fmt.size, fmt.unpack
+        lo, hi, allowed = entry.min, entry.max, entry.allowed
+
+        def decode_int(data: bytes) -> object:
+            if len(data) == size:
+                value = unpack(data)[0]
+                if (hi is None or value <= hi) and (lo is None or value >= lo) and (
+                        not allowed or value in allowed):
+                    return value
+            return general(data)
+
+        return decode_int
 
     def decode(self, entry: OdEntry, data: bytes) -> object:
         """Decode bytes for ``entry``; wrong length -> 0x06070012/13, bad BOOLEAN -> 0x06090030."""
@@ -444,32 +497,43 @@ class ObjectDictionary:
     def read_raw(self, index: int, sub: int) -> bytes:
         """Encoded value for an SDO upload or a TPDO; write-only -> 0x06010001."""
         k = (index, sub)
-        entry = self._entries.get(k)
-        if entry is None:
-            k = self._key(k)   # raises the abort for the missing object or sub-index
-            entry = self._entries[k]
-        if not entry.readable:
+        path = self._read_paths.get(k)
+        if path is None:
+            self._key(k)   # raises the abort for the missing object or sub-index
+            path = self._read_paths[k]
+        readable, encode = path
+        if not readable:
             raise SdoAbortError(SdoAbortCode.READ_WRITE_ONLY, index, sub)
         reader = self._readers.get(k)
         if reader is not None:
-            return self.encode(entry, reader())
+            return encode(reader())
         with self._lock:
             value = self._values[k]
-        return self.encode(entry, value)   # stored values are immutable: encode unlocked
+        return encode(value)   # stored values are immutable: encode unlocked
 
     def check_writable(self, index: int, sub: int) -> OdEntry:
         """The entry when a remote write is allowed; RO/CONST -> 0x06010002."""
-        entry = self.entry((index, sub))
-        if not entry.writable:
+        path = self._write_paths.get((index, sub))
+        if path is None:
+            self._key((index, sub))   # raises the abort for the missing object or sub-index
+            path = self._write_paths[(index, sub)]
+        entry = path[0]
+        if entry is None:
             raise SdoAbortError(SdoAbortCode.WRITE_READ_ONLY, index, sub)
         return entry
 
     def write_raw(self, index: int, sub: int, data: bytes) -> None:
         """Remote write (SDO download, RPDO): access, length, range, hooks, then store."""
-        entry = self.check_writable(index, sub)
-        value = self.decode(entry, bytes(data))
-        self._check_value(entry, value)
-        for hook in self._writers.get((index, sub), ()):
+        k = (index, sub)
+        path = self._write_paths.get(k)
+        if path is None:
+            self._key(k)   # raises the abort for the missing object or sub-index
+            path = self._write_paths[k]
+        entry, decode = path
+        if entry is None:
+            raise SdoAbortError(SdoAbortCode.WRITE_READ_ONLY, index, sub)
+        value = decode(bytes(data))
+        for hook in self._writers.get(k, ()):
             hook(value)
         with self._lock:
-            self._values[(index, sub)] = value
+            self._values[k] = value

@@ -316,6 +316,9 @@ class SdoServer:
         self.rx_cobid = sdo_rx_cobid(node_id)
         self.tx_cobid = sdo_tx_cobid(node_id)
         self._s = _IDLE
+        # the idle state of the request in service, naming its object for an abort: one
+        # instance per server, reused (kind stays IDLE, so no service writes to it)
+        self._request = _State()
         self._lock = threading.Lock()
         self.last_exception: BaseException | None = None  # an unexpected hook error, for debugging
 
@@ -367,6 +370,12 @@ class SdoServer:
             return []
         return out if isinstance(out, list) else [out]
 
+    def _at(self, index: int, sub: int) -> _State:
+        s = self._request
+        s.index = index
+        s.sub = sub
+        return s
+
     def _abort(self, code: int, index: int | None = None, sub: int | None = None) -> bytes:
         index = self._s.index if index is None else index
         sub = self._s.sub if sub is None else sub
@@ -401,7 +410,7 @@ class SdoServer:
     # --- download ------------------------------------------------------------
     def _initiate_download(self, data: bytes) -> bytes:
         _cs, n, e, s, index, sub, req_data = parse_initiate(data)
-        self._s = _State(index=index, sub=sub)
+        self._s = self._at(index, sub)
         entry = self.od.check_writable(index, sub)
         if e:
             if s:
@@ -445,7 +454,7 @@ class SdoServer:
 
     # --- upload --------------------------------------------------------------
     def _initiate_upload_of(self, index: int, sub: int) -> bytes:
-        self._s = _State(index=index, sub=sub)
+        self._s = self._at(index, sub)
         data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
         if 1 <= len(data) <= 4:
             self._s = _IDLE
@@ -477,7 +486,7 @@ class SdoServer:
         if data[0] & 0x01 == 0:   # initiate
             req = f.parse(f.SDO_BLOCK_DOWNLOAD_INITIATE, data)
             index, sub = req.index, req.subindex
-            self._s = _State(index=index, sub=sub)
+            self._s = self._at(index, sub)
             entry = self.od.check_writable(index, sub)
             size = req.size if req.command.s else None
             fixed = type_size(entry.data_type)
@@ -535,7 +544,7 @@ class SdoServer:
         if sub_cmd == f.BlockUploadCommand.INITIATE:
             req = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE, data)
             index, sub = req.index, req.subindex
-            self._s = _State(index=index, sub=sub)
+            self._s = self._at(index, sub)
             if not 1 <= req.blksize <= 127:
                 raise SdoAbortError(SdoAbortCode.INVALID_BLOCK_SIZE, index, sub)
             value = self.od.read_raw(index, sub)

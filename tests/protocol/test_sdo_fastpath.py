@@ -234,3 +234,95 @@ def test_parse_block_upload_end_matches_its_format(frame):
         p = f.parse(f.SDO_BLOCK_UPLOAD_END, frame)
         return p.command.n, p.crc
     same(lambda: sdo.parse_block_upload_end(frame), spec)
+
+
+# --- the dictionary's per-entry read and write paths (precomputed when an entry is added) ----
+INTEGER_FIXED = {dt: FIXED[dt] for dt in FIXED if dt not in (DataType.BOOLEAN, DataType.REAL32)}
+
+
+def _abort_code(fn):
+    """fn()'s SDO abort code, or None when it returns."""
+    from protocol.errors import SdoAbortError
+    try:
+        fn()
+    except SdoAbortError as exc:
+        return exc.code
+    return None
+
+
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(data=st.data())
+def test_integer_read_and_write_paths_match_construct_and_the_range_rules(data):
+    """read_raw/write_raw of an integer entry with random min/max/allowed values: the bytes
+    are construct's, and a write is stored or refused exactly as CiA 301 says (wrong length
+    0x06070012/13, above max 0x06090031, below min 0x06090032, not allowed 0x06090030), each
+    abort computed here from the rule, not from the dictionary's own checks."""
+    from protocol.errors import SdoAbortCode
+    data_type = data.draw(st.sampled_from(sorted(INTEGER_FIXED)))
+    fmt, values = INTEGER_FIXED[data_type]
+    lo = data.draw(st.none() | values)
+    hi = data.draw(st.none() | values)
+    if lo is not None and hi is not None and lo > hi:
+        lo, hi = hi, lo
+    allowed = tuple(data.draw(st.lists(values, max_size=3)))
+    default = data.draw(values.filter(lambda v: (lo is None or v >= lo) and (hi is None or v <= hi)
+                                      and (not allowed or v in allowed))
+                        if not allowed else st.sampled_from(allowed).filter(
+                            lambda v: (lo is None or v >= lo) and (hi is None or v <= hi)))
+    od = ObjectDictionary()
+    od.add(OdEntry(0x2000, 0, "v", data_type, Access.RW, default, lo, hi, allowed=allowed))
+    assert od.read_raw(0x2000, 0) == fmt.build(default)
+
+    raw = data.draw(st.binary(min_size=fmt.sizeof() - 1, max_size=fmt.sizeof() + 1))
+    if len(raw) != fmt.sizeof():
+        expected = (SdoAbortCode.LENGTH_TOO_HIGH if len(raw) > fmt.sizeof()
+                    else SdoAbortCode.LENGTH_TOO_LOW)
+    else:
+        value = fmt.parse(raw)
+        expected = (SdoAbortCode.VALUE_TOO_HIGH if hi is not None and value > hi else
+                    SdoAbortCode.VALUE_TOO_LOW if lo is not None and value < lo else
+                    SdoAbortCode.VALUE_RANGE if allowed and value not in allowed else None)
+    assert _abort_code(lambda: od.write_raw(0x2000, 0, raw)) == expected
+    stored = default if expected is not None else fmt.parse(raw)
+    assert od.get(0x2000) == stored
+    assert od.read_raw(0x2000, 0) == fmt.build(stored)
+
+
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(data=st.data())
+def test_integer_read_path_takes_the_checked_encoder_for_other_values(data):
+    """A live value that is not a plain in-range int (bool, out of range, a float, numpy)
+    is encoded or refused as encode_value does (0x06090030 for a value the type cannot hold)."""
+    import numpy as np
+    from protocol.errors import SdoAbortCode
+    data_type = data.draw(st.sampled_from(sorted(INTEGER_FIXED)))
+    fmt, values = INTEGER_FIXED[data_type]
+    value = data.draw(st.one_of(st.booleans(), st.integers(-(2**33), 2**33), st.floats(),
+                                values.map(np.int64)))
+    od = ObjectDictionary()
+    od.add(OdEntry(0x2000, 0, "v", data_type, Access.RO, 0))
+    od.on_read(0x2000, lambda: value)
+    try:
+        expected = encode_value(data_type, value)
+    except FrameError:
+        assert _abort_code(lambda: od.read_raw(0x2000, 0)) == SdoAbortCode.VALUE_RANGE
+        return
+    assert od.read_raw(0x2000, 0) == expected
+
+
+def test_access_paths_refuse_as_before():
+    """Write-only read, read-only write, missing object and sub-index: the same aborts."""
+    from protocol.errors import SdoAbortCode
+    od = ObjectDictionary()
+    od.add(OdEntry(0x2000, 0, "wo", DataType.UNSIGNED16, Access.WO, 0))
+    od.add(OdEntry(0x2001, 0, "ro", DataType.UNSIGNED16, Access.RO, 0))
+    od.add(OdEntry(0x2002, 0, "const", DataType.UNSIGNED16, Access.CONST, 0))
+    assert _abort_code(lambda: od.read_raw(0x2000, 0)) == SdoAbortCode.READ_WRITE_ONLY
+    for index in (0x2001, 0x2002):
+        assert _abort_code(lambda: od.write_raw(index, 0, b"\x01\x00")) == SdoAbortCode.WRITE_READ_ONLY
+        assert _abort_code(lambda: od.check_writable(index, 0)) == SdoAbortCode.WRITE_READ_ONLY
+    for fn in (od.read_raw, lambda i, s: od.write_raw(i, s, b"\x01\x00"), od.check_writable):
+        assert _abort_code(lambda: fn(0x3000, 0)) == SdoAbortCode.NO_OBJECT
+        assert _abort_code(lambda: fn(0x2000, 1)) == SdoAbortCode.NO_SUBINDEX
+    od.write_raw(0x2000, 0, b"\x34\x12")
+    assert od.get(0x2000) == 0x1234

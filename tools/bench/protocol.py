@@ -7,6 +7,16 @@ Each comparison is a pair that differs in one peer only, every peer on its own p
   ``CanPort`` subscription, as the emulated drive does) vs against a canopen ``LocalNode``;
 - client: our ``SdoClient`` vs a canopen ``RemoteNode``, both against our server.
 
+The whole part runs on one CPU (the process's threads pinned to the first CPU it may use, the
+mask restored afterwards; ``pinned_cpu`` names it, or says why not). Unpinned, a request's
+round trip is three thread wake-ups (client -> server reader -> client reader -> client), and
+on a VM a wake-up that crosses to an idle vCPU costs 50-100 us (an interrupt to the hypervisor)
+against a few us on the same CPU: which of those a request meets depends on where the
+scheduler put the threads, so whole rounds of one pair fell into a "slow mode" at a third of
+the rate (5,000 instead of 15,000-19,000 requests per second), and the ratios measured the
+scheduler. Pinned, every wake-up is a context switch on one CPU and a ratio measures the CPU
+each stack spends per request.
+
 The pairs are interleaved in short batches, the order flipping every round, so a load that
 comes and goes on the machine hits both sides alike. A ratio is ours / canopen (above 1.0 means
 ours is faster), from the summed times of all rounds; ``_min``/``_max`` give the spread of the
@@ -16,6 +26,8 @@ own side are measured and ``canopen`` says why.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import statistics
 import time
 import uuid
@@ -155,8 +167,33 @@ def _interleave(pairs: dict[str, tuple[Callable[[], object], Callable[[], object
     return figures
 
 
+@contextlib.contextmanager
+def _one_cpu(figures: dict):
+    """Pin the calling thread (and so every thread it starts) to one CPU, restore on exit."""
+    try:
+        mask = os.sched_getaffinity(0)
+    except (AttributeError, OSError) as exc:   # not Linux, or not permitted
+        figures["pinned_cpu"] = f"not pinned ({exc.__class__.__name__})"
+        yield
+        return
+    cpu = min(mask)
+    os.sched_setaffinity(0, {cpu})
+    figures["pinned_cpu"] = f"cpu {cpu} of {len(mask)} allowed"
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, mask)
+
+
 def run(quick: bool) -> dict:
-    figures: dict[str, float | str] = {"sdo_server_expedited_upload_us": _server_cost_us(quick)}
+    figures: dict[str, float | str] = {}
+    with _one_cpu(figures):
+        _run(quick, figures)
+    return figures
+
+
+def _run(quick: bool, figures: dict) -> None:
+    figures["sdo_server_expedited_upload_us"] = _server_cost_us(quick)
     try:
         import canopen
     except ImportError:
@@ -176,7 +213,7 @@ def run(quick: bool) -> dict:
             for _ in range(n):
                 ours.upload(0x2000, 0)
             figures["sdo_client_expedited_upload_ours_per_s"] = n / (time.perf_counter() - t0)
-            return figures
+            return
         vs_ours_ch = f"{base}-canopen-client"   # canopen client, our server
         closers.append(_OurServer(vs_ours_ch).close)
         network, co_ours = _canopen_client(canopen, vs_ours_ch)
@@ -217,4 +254,3 @@ def run(quick: bool) -> dict:
     finally:
         for close in reversed(closers):
             close()
-    return figures
