@@ -2,6 +2,7 @@
 library's peers in the same run (figures only: the speeds themselves are never asserted)."""
 
 import math
+import os
 import sys
 
 from tools.bench import protocol
@@ -13,7 +14,10 @@ PAIRS = ("sdo_server_expedited_upload", "sdo_server_expedited_download",
 
 
 def test_bench_protocol_reports_every_pair_with_both_rates_and_ratios():
+    mask = os.sched_getaffinity(0)
     figures = protocol.run(quick=True)
+    assert os.sched_getaffinity(0) == mask              # the CPU mask is given back
+    assert figures["pinned_cpu"] == f"cpu {min(mask)} of {len(mask)} allowed"
     for pair in PAIRS:
         ours, theirs = figures[f"{pair}_ours_per_s"], figures[f"{pair}_canopen_per_s"]
         assert ours > 0 and theirs > 0
