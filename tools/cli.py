@@ -76,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "defer_interrupt", False):
             from tools import interrupt
+            try:
+                interrupt.pause_phase()     # a bad SERVOTUNE_PAUSE_AT before anything runs
+            except ValueError as exc:
+                raise UserError(str(exc)) from None
             with interrupt.deferred():
                 return int(args.func(args) or 0)
         return int(args.func(args) or 0)

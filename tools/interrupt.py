@@ -18,16 +18,34 @@ A signal that arrives when no check() follows (the job's last steps) is raised a
 ends, so the exit status still says the job was interrupted.
 
 Outside ``deferred()`` nothing changes: ``check()`` is a no-op and the signals behave as usual.
+
+A testing aid lands a signal exactly in a short phase: with ``SERVOTUNE_PAUSE_AT=<phase>`` in
+the environment (one of PAUSE_PHASES) the session prints ``servotune: paused at <phase>`` on
+stderr the first time it reaches that phase and waits there until a signal comes (at most
+PAUSE_MAX_S). The signal is only recorded, as it would be at any moment of that phase, and
+taken at the next check() that would have taken it anyway: the pause changes when a signal
+arrives, not how it is handled.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 import time
 
-__all__ = ["Interrupted", "SIGNALS", "deferred", "check", "sleep", "requested", "exit_status"]
+__all__ = ["Interrupted", "SIGNALS", "deferred", "check", "sleep", "requested", "exit_status",
+           "PAUSE_ENV", "PAUSE_PHASES", "pause_phase", "pause_at"]
+
+#: the testing aid's environment variable and the phases it can pause in, in session order:
+#: before the link connects, the snapshot read, a tuning window evaluated, a new set about
+#: to be applied, the validation window started, the report about to be written
+PAUSE_ENV = "SERVOTUNE_PAUSE_AT"
+PAUSE_PHASES = ("connect", "snapshot", "window", "apply", "validation", "report")
+PAUSE_MAX_S = 60.0
+_paused: set[str] = set()
 
 #: the signals taken at safe points inside deferred() (SIGHUP does not exist on Windows)
 SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM", "SIGHUP"))
@@ -95,3 +113,31 @@ def sleep(seconds: float) -> None:
         check()
     else:
         time.sleep(seconds)
+
+
+def pause_phase() -> str | None:
+    """The phase named by SERVOTUNE_PAUSE_AT (None when unset or empty); ValueError naming the
+    phases when it names another."""
+    phase = os.environ.get(PAUSE_ENV, "")
+    if not phase:
+        return None
+    if phase not in PAUSE_PHASES:
+        raise ValueError(f"{PAUSE_ENV}={phase!r} is not a phase: use one of "
+                         f"{', '.join(PAUSE_PHASES)}")
+    return phase
+
+
+def pause_at(phase: str) -> None:
+    """The testing aid (module docstring): wait here, once per process, when SERVOTUNE_PAUSE_AT
+    names ``phase``, until a signal was recorded (inside deferred()) or PAUSE_MAX_S passed."""
+    if phase not in PAUSE_PHASES:
+        raise ValueError(f"unknown pause phase {phase!r}")
+    if os.environ.get(PAUSE_ENV) != phase or phase in _paused:
+        return
+    _paused.add(phase)
+    print(f"servotune: paused at {phase} ({PAUSE_ENV}), waiting for a signal "
+          f"(at most {PAUSE_MAX_S:.0f} s)", file=sys.stderr, flush=True)
+    if _state["active"]:
+        _requested.wait(PAUSE_MAX_S)    # recorded only: taken at the next check()
+    else:
+        time.sleep(PAUSE_MAX_S)         # outside deferred() a signal acts as usual

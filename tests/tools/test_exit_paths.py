@@ -37,9 +37,9 @@ pytestmark = pytest.mark.timeout(240)
 class _Job:
     """A servotune subprocess whose stderr lines are collected while it runs."""
 
-    def __init__(self, argv: list[str]) -> None:
+    def __init__(self, argv: list[str], env: dict[str, str] | None = None) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *argv], cwd=ROOT,
-                                     env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     env=dict(ENV, **(env or {})), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True)
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -88,9 +88,9 @@ def _assert_rolled_back(folder: Path, signum: int, rc: int, err: str) -> dict:
 
 # ---- demo (CANopen, lockstep) ------------------------------------------------------------------
 
-def _demo(out: Path, max_windows: int) -> _Job:
+def _demo(out: Path, max_windows: int, env: dict[str, str] | None = None) -> _Job:
     return _Job(["demo", "--scenario", "constant", "--window", "200", "--max-windows",
-                 str(max_windows), "--out", str(out)])
+                 str(max_windows), "--out", str(out)], env)
 
 
 def test_sigint_during_the_validation_window_of_a_demo_rolls_back(tmp_path):
@@ -145,9 +145,10 @@ def modbus_drive():
         d.close()
 
 
-def _tune_modbus(port: int, out: Path, max_windows: int) -> _Job:
+def _tune_modbus(port: int, out: Path, max_windows: int,
+                 env: dict[str, str] | None = None) -> _Job:
     return _Job(["tune", "--transport", "modbus", "--port", str(port), "--window", "200",
-                 "--max-windows", str(max_windows), "--poll", "0.2", "--out", str(out)])
+                 "--max-windows", str(max_windows), "--poll", "0.2", "--out", str(out)], env)
 
 
 @pytest.mark.parametrize("signum, phase", [

@@ -39,6 +39,7 @@ from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools import interrupt
 from tools.stiffness import default_table
 from tools.errors import ToolsError
 from tools.logs.atomic import atomic_write_json, atomic_write_text
@@ -390,6 +391,7 @@ class TuningSession:
         self.out.mkdir(parents=True, exist_ok=True)
         link = self.link
         start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        interrupt.pause_at("snapshot")
         atomic_write_json(self.out / "params_before.json", {
             "drive": link.description, "profile": self.profile.path,
             "engineering": self._eng(start_raw), "raw": start_raw})
@@ -465,6 +467,7 @@ class TuningSession:
             self._apply_update(tuner, entry)
         self.progress(self._progress_line(entry))
         self._write_entry(entry)
+        interrupt.pause_at("window")
         return False
 
     def _evaluate(self, tuner: AutoTuner) -> tuple[dict, float]:
@@ -510,6 +513,7 @@ class TuningSession:
         entry["changed"] = {
             k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
             for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
+        interrupt.pause_at("apply")
         try:
             self._apply(new_raw)
         except ApplyError as exc:
@@ -573,6 +577,7 @@ class TuningSession:
         if not (self.opt.validate and self.before is not None):
             return
         self.progress("validation window on the final set ...")
+        interrupt.pause_at("validation")
         self.after_cols = self._collect_validation(self.config.window_n)
         self.after = summarize(self.after_cols, self.config)
         if score(_Ns(self.after)) > score(_Ns(self.before)) and self.current_raw != self.start_raw:
@@ -584,11 +589,15 @@ class TuningSession:
 
     def _finish(self, seconds: float) -> dict:
         """Drive off, files closed, params_after.json; the result record."""
-        self.link.disable()
+        link = self.link
+        link.disable()
         self._close_files()
+        # what the drive holds and its state, read back from it (as after a rollback)
+        held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
         atomic_write_json(self.out / "params_after.json", {
-            "drive": self.link.description, "profile": self.profile.path,
-            "engineering": self._eng(self.current_raw), "raw": self.current_raw})
+            "drive": link.description, "profile": self.profile.path,
+            "status": self.status, "statusword": link.statusword(),
+            "engineering": self._eng(held), "raw": held})
         self.result = self._record(seconds)
         return self.result
 

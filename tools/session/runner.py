@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 
+from tools import interrupt
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
@@ -64,6 +65,7 @@ def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None
         raise
     done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+    interrupt.pause_at("report")
     write_report(session, result)
     return result
 
@@ -96,6 +98,7 @@ def run_canopen_session(
                        trace=trace, sdo_timeout_s=sdo_timeout_s,
                        consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
         trace.open(out_dir / f"trace.{trace_format}")
@@ -133,6 +136,7 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
             link.set_watchdog_ms(0)
 
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)     # only once the drive answered
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
