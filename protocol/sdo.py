@@ -404,8 +404,19 @@ class SdoServer:
         return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
 
     def _initiate_upload(self, data: bytes) -> bytes:
-        _cs, index, sub = parse_addressed(data)
-        return self._initiate_upload_of(index, sub)
+        # The most frequent request of all, served here in one step: _initiate_upload_of and
+        # parse_addressed inlined (five calls less per request; _handle checked the 8 bytes).
+        _cmd, index, sub = _MUX.unpack_from(data)
+        s = self._request      # self._at(index, sub): the object an abort names
+        s.index = index
+        s.sub = sub
+        self._s = s
+        value = self.od.read_raw(index, sub)
+        if 1 <= len(value) <= 4:
+            self._s = _IDLE
+            return _MUX_DATA.pack(_EXPEDITED_UPLOAD[len(value)], index, sub,
+                                  value.ljust(4, b"\x00"))
+        return self._initiate_upload_of(index, sub, value)
 
     # --- download ------------------------------------------------------------
     def _initiate_download(self, data: bytes) -> bytes:
@@ -453,9 +464,12 @@ class SdoServer:
         return build_toggle(_SCS.DOWNLOAD_SEGMENT, toggle)
 
     # --- upload --------------------------------------------------------------
-    def _initiate_upload_of(self, index: int, sub: int) -> bytes:
+    def _initiate_upload_of(self, index: int, sub: int, data: bytes | None = None) -> bytes:
+        """The response to an initiate upload of ``index:sub`` (``data``: its value when
+        already read)."""
         self._s = self._at(index, sub)
-        data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
+        if data is None:
+            data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
         if 1 <= len(data) <= 4:
             self._s = _IDLE
             # build_initiate(INITIATE_UPLOAD, index, sub, data, None) without its checks

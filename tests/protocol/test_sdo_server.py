@@ -262,6 +262,15 @@ def test_hook_bug_becomes_general_error_08000000_not_exception(srv, od):
     assert isinstance(srv.last_exception, ZeroDivisionError)
 
 
+def test_read_hook_bug_in_an_upload_becomes_general_error_naming_the_object(srv, od):
+    od.on_read((0x1017, 0), lambda: 1 // 0)
+    run_trace(srv, [("40 17 10 00 00 00 00 00", "80 17 10 00 00 00 00 08")])
+    assert isinstance(srv.last_exception, ZeroDivisionError)
+    assert not srv.busy                      # and the server serves the next request
+    od.on_read((0x1017, 0), lambda: 0x1234)
+    run_trace(srv, [("40 17 10 00 00 00 00 00", "4b 17 10 00 34 12 00 00")])
+
+
 def test_live_provider_value_is_uploaded(srv, od):
     od.on_read((0x1017, 0), lambda: 0x1234)
     run_trace(srv, [("40 17 10 00 00 00 00 00", "4b 17 10 00 34 12 00 00")])
