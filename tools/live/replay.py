@@ -4,8 +4,8 @@ A session folder holds params_before.json, decisions.jsonl (one entry per window
 (every record read, 100 ms each) and params_after.json; a demo folder holds one session folder
 per scenario, replayed in turn. The log has no window marks, so a window's row appears where its
 share of the log ends: the log is cut into equal parts, one per window, and one more for the
-validation window when the session ended normally (params_after.json without a "status": a
-rolled-back session has one, and ran no validation window). The replay runs at ``speed_x`` drive
+validation window when the session ended normally (params_after.json without "restored": a
+rolled-back session has it, and ran no validation window). The replay runs at ``speed_x`` drive
 seconds per wall second.
 """
 
@@ -67,8 +67,9 @@ def replay_folder(hub: LiveHub, folder: Path, speed_x: float, stop: threading.Ev
     s = _load(folder)
     cols, entries, after = s["cols"], s["entries"], s["after"]
     n = len(cols["seq"])
-    status = "replayed" if after is None else after.get("status", "replayed")
-    validated = after is not None and "status" not in after
+    rolled_back = after is not None and "restored" in after
+    status = after.get("status", "replayed") if rolled_back else "replayed"
+    validated = after is not None and not rolled_back
     hub.put("started", {"name": folder.name, "program": None,
                         "drive": s["before"].get("drive"), "params": s["before"]["engineering"],
                         "max_windows": len(entries), "window_n": None, "validate": validated})
@@ -96,7 +97,7 @@ def replay_folder(hub: LiveHub, folder: Path, speed_x: float, stop: threading.Ev
         hub.put("applied", {"params": after["engineering"]})
     hub.put("finished", {"status": status, "result": None,
                          "error": None if after is None else
-                         (f"{after.get('restored')} restored" if "status" in after else None)})
+                         (f"{after.get('restored')} restored" if rolled_back else None)})
 
 
 def start_replay(hub: LiveHub, folders: list[Path], speed_x: float) -> tuple[threading.Thread,

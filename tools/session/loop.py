@@ -39,6 +39,7 @@ from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools import interrupt
 from tools.stiffness import default_table
 from tools.errors import ToolsError
 from tools.logs.atomic import atomic_write_json, atomic_write_text
@@ -408,6 +409,7 @@ class TuningSession:
         link = self.link
         start_raw = {name: link.read_raw(self.profile.params[name])
                      for name in self.profile.params}
+        interrupt.pause_at("snapshot")
         atomic_write_json(self.out / "params_before.json", {
             "drive": link.description, "profile": self.profile.path,
             "engineering": self._eng(start_raw), "raw": start_raw})
@@ -487,6 +489,7 @@ class TuningSession:
             self._apply_update(tuner, entry)
         self.progress(self._progress_line(entry))
         self._write_entry(entry)
+        interrupt.pause_at("window")
         return False
 
     def _evaluate(self, tuner: AutoTuner) -> tuple[dict, float]:
@@ -532,6 +535,7 @@ class TuningSession:
         entry["changed"] = {
             k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
             for k in self.profile.params if new_raw[k] != self.current_raw[k]}
+        interrupt.pause_at("apply")
         try:
             self._apply(new_raw)
         except ApplyError as exc:
@@ -598,6 +602,7 @@ class TuningSession:
             return
         self.progress("validation window on the final set ...")
         self._emit("state", state="validating")
+        interrupt.pause_at("validation")
         self.after_cols = self._collect_validation(self.config.window_n)
         self.after = summarize(self.after_cols, self.config)
         if score(_Ns(self.after)) > score(_Ns(self.before)) and self.current_raw != self.start_raw:
@@ -609,11 +614,15 @@ class TuningSession:
 
     def _finish(self, seconds: float) -> dict:
         """Drive off, files closed, params_after.json; the result record."""
-        self.link.disable()
+        link = self.link
+        link.disable()
         self._close_files()
+        # what the drive holds and its state, read back from it (as after a rollback)
+        held = {name: link.read_raw(self.profile.params[name]) for name in self.profile.params}
         atomic_write_json(self.out / "params_after.json", {
-            "drive": self.link.description, "profile": self.profile.path,
-            "engineering": self._eng(self.current_raw), "raw": self.current_raw})
+            "drive": link.description, "profile": self.profile.path,
+            "status": self.status, "statusword": link.statusword(),
+            "engineering": self._eng(held), "raw": held})
         self.result = self._record(seconds)
         self._emit("finished", result=self.result, status=self.status, error=self.error)
         return self.result

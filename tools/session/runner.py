@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 
+from tools import interrupt
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
@@ -67,6 +68,7 @@ def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None
     done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
     result.update(facts or {})
+    interrupt.pause_at("report")
     write_report(session, result)
     return result
 
@@ -102,6 +104,7 @@ def run_canopen_session(
                        trace=trace, sdo_timeout_s=sdo_timeout_s,
                        consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
         trace.open(out_dir / f"trace.{trace_format}")
@@ -140,6 +143,7 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
             link.set_watchdog_ms(0)
 
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)     # only once the drive answered
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
