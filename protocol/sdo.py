@@ -316,6 +316,9 @@ class SdoServer:
         self.rx_cobid = sdo_rx_cobid(node_id)
         self.tx_cobid = sdo_tx_cobid(node_id)
         self._s = _IDLE
+        # the idle state of the request in service, naming its object for an abort: one
+        # instance per server, reused (kind stays IDLE, so no service writes to it)
+        self._request = _State()
         self._lock = threading.Lock()
         self.last_exception: BaseException | None = None  # an unexpected hook error, for debugging
 
@@ -367,6 +370,12 @@ class SdoServer:
             return []
         return out if isinstance(out, list) else [out]
 
+    def _at(self, index: int, sub: int) -> _State:
+        s = self._request
+        s.index = index
+        s.sub = sub
+        return s
+
     def _abort(self, code: int, index: int | None = None, sub: int | None = None) -> bytes:
         index = self._s.index if index is None else index
         sub = self._s.sub if sub is None else sub
@@ -395,13 +404,24 @@ class SdoServer:
         return self._abort(SdoAbortCode.INVALID_COMMAND, index, data[3])
 
     def _initiate_upload(self, data: bytes) -> bytes:
-        _cs, index, sub = parse_addressed(data)
-        return self._initiate_upload_of(index, sub)
+        # The most frequent request of all, served here in one step: _initiate_upload_of and
+        # parse_addressed inlined (five calls less per request; _handle checked the 8 bytes).
+        _cmd, index, sub = _MUX.unpack_from(data)
+        s = self._request      # self._at(index, sub): the object an abort names
+        s.index = index
+        s.sub = sub
+        self._s = s
+        value = self.od.read_raw(index, sub)
+        if 1 <= len(value) <= 4:
+            self._s = _IDLE
+            return _MUX_DATA.pack(_EXPEDITED_UPLOAD[len(value)], index, sub,
+                                  value.ljust(4, b"\x00"))
+        return self._initiate_upload_of(index, sub, value)
 
     # --- download ------------------------------------------------------------
     def _initiate_download(self, data: bytes) -> bytes:
         _cs, n, e, s, index, sub, req_data = parse_initiate(data)
-        self._s = _State(index=index, sub=sub)
+        self._s = self._at(index, sub)
         entry = self.od.check_writable(index, sub)
         if e:
             if s:
@@ -444,9 +464,12 @@ class SdoServer:
         return build_toggle(_SCS.DOWNLOAD_SEGMENT, toggle)
 
     # --- upload --------------------------------------------------------------
-    def _initiate_upload_of(self, index: int, sub: int) -> bytes:
-        self._s = _State(index=index, sub=sub)
-        data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
+    def _initiate_upload_of(self, index: int, sub: int, data: bytes | None = None) -> bytes:
+        """The response to an initiate upload of ``index:sub`` (``data``: its value when
+        already read)."""
+        self._s = self._at(index, sub)
+        if data is None:
+            data = self.od.read_raw(index, sub)  # DOMAIN: snapshot taken here
         if 1 <= len(data) <= 4:
             self._s = _IDLE
             # build_initiate(INITIATE_UPLOAD, index, sub, data, None) without its checks
@@ -477,7 +500,7 @@ class SdoServer:
         if data[0] & 0x01 == 0:   # initiate
             req = f.parse(f.SDO_BLOCK_DOWNLOAD_INITIATE, data)
             index, sub = req.index, req.subindex
-            self._s = _State(index=index, sub=sub)
+            self._s = self._at(index, sub)
             entry = self.od.check_writable(index, sub)
             size = req.size if req.command.s else None
             fixed = type_size(entry.data_type)
@@ -535,7 +558,7 @@ class SdoServer:
         if sub_cmd == f.BlockUploadCommand.INITIATE:
             req = f.parse(f.SDO_BLOCK_UPLOAD_INITIATE, data)
             index, sub = req.index, req.subindex
-            self._s = _State(index=index, sub=sub)
+            self._s = self._at(index, sub)
             if not 1 <= req.blksize <= 127:
                 raise SdoAbortError(SdoAbortCode.INVALID_BLOCK_SIZE, index, sub)
             value = self.od.read_raw(index, sub)

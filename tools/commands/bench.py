@@ -15,7 +15,8 @@ import importlib
 import json
 import sys
 
-PARTS = ("protocol", "emulator", "tuner", "session", "cyclic", "ident", "optimum", "evaluate")
+PARTS = ("protocol", "emulator", "tuner", "session", "cyclic", "ident", "live", "delta", "optimum",
+         "evaluate")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

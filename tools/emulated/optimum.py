@@ -179,6 +179,8 @@ class Scorer:
             raise OptimumError(f"window must be >= 1 s and settle >= 0 s (got "
                                f"{self.window_s:g} s, {self.settle_s:g} s)")
         self.table = default_table()
+        # every parameter the profile maps: the session's and the searched-only ones
+        self.pmap = {**self.profile.params, **self.profile.search_params}
         records = int(round(self.window_s * 10))
         self.config: TunerConfig = tuner_config(self.profile, SessionOptions(window=records))
         self.factory = self._factory_params()
@@ -187,7 +189,7 @@ class Scorer:
     def _factory_params(self) -> dict[str, float]:
         link = SimLink(self.plant, seed=self.seed, profile=self.profile)
         try:
-            return {name: pm.to_eng(link.read_raw(pm)) for name, pm in self.profile.params.items()}
+            return {name: pm.to_eng(link.read_raw(pm)) for name, pm in self.pmap.items()}
         finally:
             link.close()
 
@@ -209,24 +211,27 @@ class Scorer:
             "pos_cmd_filter": 0.0,
             "stiffness": int(c.level),
         }
-        if "vel_ff_pct" in self.profile.params:
+        if "vel_ff_pct" in self.pmap:
             out["vel_ff_pct"] = float(c.vff_pct)
-        if c.notch_hz > 0 and "notch1_hz" in self.profile.params:
+        if c.notch_hz > 0 and "notch1_hz" in self.pmap:
             out["notch1_hz"] = float(c.notch_hz)
         for name in LOGICAL_PARAMS:            # the rest (notch 2, widths, depths): the factory's
-            out.setdefault(name, f[name])
+            if name in f:
+                out.setdefault(name, f[name])
+            else:
+                out.pop(name, None)            # not mapped by this profile
         return out
 
     def raw_of(self, params: dict[str, float]) -> dict[int, int]:
         """{object index: raw value} of an engineering set (the drive's resolution)."""
-        return {self.profile.params[n].index: self.profile.params[n].to_raw(v)
-                for n, v in params.items()}
+        return {self.pmap[n].index: self.pmap[n].to_raw(v) for n, v in params.items()}
 
     def rounded(self, params: dict[str, float]) -> dict[str, float]:
         """The set as the drive holds it (raw steps), engineering units, in report order."""
         out = {}
-        for name in LOGICAL_PARAMS + tuple(n for n in params if n not in LOGICAL_PARAMS):
-            pm = self.profile.params[name]
+        for name in tuple(n for n in LOGICAL_PARAMS if n in params) + tuple(
+                n for n in params if n not in LOGICAL_PARAMS):
+            pm = self.pmap[name]
             v = pm.to_eng(pm.to_raw(params[name]))
             out[name] = int(v) if name == "stiffness" else round(v, 6)
         return out
@@ -442,7 +447,7 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
         pattern_search(best_key)
     # 4. the notch at a measured resonance (a probe four levels up when nothing oscillated yet)
     notch_hz = None
-    if feasible() and "notch1_hz" in scorer.profile.params and len(grids[4]) == 1:
+    if feasible() and "notch1_hz" in scorer.pmap and len(grids[4]) == 1:
         notch_hz = measured_notch_hz()
         if notch_hz is None and count < budget:
             probe = list(best_key)
@@ -450,7 +455,7 @@ def search(plant: Plant, *, program: str = "constant", budget: int = DEFAULT_BUD
             evaluate(tuple(probe))
             notch_hz = measured_notch_hz()
         if notch_hz is not None:
-            spec_hz = scorer.profile.params["notch1_hz"]
+            spec_hz = scorer.pmap["notch1_hz"]
             notch_hz = float(spec_hz.to_eng(spec_hz.to_raw(notch_hz)))
             say(f"optimum: a resonance measured at {notch_hz:.0f} Hz (fast look): notch 1 "
                 "joins the search")

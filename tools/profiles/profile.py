@@ -15,6 +15,9 @@ from pathlib import Path
 from tools.errors import ToolsError
 
 # The tuner's logical parameters (firmware_py.params.TunerParams fields), in report order.
+# The notch filters are optional: a drive without them (or an older profile) leaves a notch's
+# three entries out, and the session then neither reads nor writes them (the tuner keeps them
+# "off"); a notch is mapped whole or not at all.
 LOGICAL_PARAMS = (
     "inertia_ratio_pct",
     "pos_gain1",
@@ -34,9 +37,14 @@ LOGICAL_PARAMS = (
     "notch2_width",
     "notch2_depth",
 )
-# Parameters a profile may map but the tuning session does not snapshot or write: the offline
-# search (`servotune optimum`) varies them where a profile maps them.
-OPTIONAL_PARAMS = (
+
+#: the optional ones, a notch's three entries together
+NOTCH_PARAMS = (("notch1_hz", "notch1_width", "notch1_depth"),
+                ("notch2_hz", "notch2_width", "notch2_depth"))
+OPTIONAL_PARAMS = tuple(name for group in NOTCH_PARAMS for name in group)
+# Parameters a profile may map that the tuning session neither snapshots nor writes: the
+# offline search (`servotune optimum`) varies them where a profile maps them.
+SEARCH_PARAMS = (
     "vel_ff_pct",       # velocity feed-forward gain [%] (0x3110 on the emulated drive)
 )
 
@@ -97,6 +105,8 @@ class DriveProfile:
     log: dict[str, int]
     test_run: dict
     tuner: dict = field(default_factory=dict)
+    #: SEARCH_PARAMS the profile maps (kept apart: the session handles ``params`` only)
+    search_params: dict[str, ParamMap] = field(default_factory=dict)
 
     @classmethod
     def default(cls) -> "DriveProfile":
@@ -133,9 +143,16 @@ class DriveProfile:
         if not isinstance(raw_params, dict):
             raise ProfileError(f"{origin}: missing table [params]")
         params: dict[str, ParamMap] = {}
-        for name in LOGICAL_PARAMS + OPTIONAL_PARAMS:
+        search_params: dict[str, ParamMap] = {}
+        for group in NOTCH_PARAMS:
+            given = [name for name in group if name in raw_params]
+            if given and len(given) != len(group):
+                missing = next(name for name in group if name not in raw_params)
+                raise ProfileError(f"{origin}: missing parameter params.{missing} (a notch "
+                                   f"is mapped with all of {', '.join(group)} or none)")
+        for name in LOGICAL_PARAMS + SEARCH_PARAMS:
             if name not in raw_params:
-                if name in OPTIONAL_PARAMS:
+                if name in OPTIONAL_PARAMS or name in SEARCH_PARAMS:
                     continue
                 raise ProfileError(f"{origin}: missing parameter params.{name}")
             entry = raw_params[name]
@@ -151,12 +168,13 @@ class DriveProfile:
             sub = need(entry, "subindex", where)
             if not (0 <= index <= 0xFFFF and 0 <= sub <= 0xFF):
                 raise ProfileError(f"{origin}: {where} index/subindex out of range")
-            params[name] = ParamMap(name, index, sub, scale, type_name, str(entry.get("unit", "")))
-        unknown = set(raw_params) - set(LOGICAL_PARAMS) - set(OPTIONAL_PARAMS)
+            (search_params if name in SEARCH_PARAMS else params)[name] = ParamMap(
+                name, index, sub, scale, type_name, str(entry.get("unit", "")))
+        unknown = set(raw_params) - set(LOGICAL_PARAMS) - set(SEARCH_PARAMS)
         if unknown:
             raise ProfileError(
                 f"{origin}: unknown parameter params.{sorted(unknown)[0]} "
-                f"(known: {', '.join(LOGICAL_PARAMS + OPTIONAL_PARAMS)})")
+                f"(known: {', '.join(LOGICAL_PARAMS + SEARCH_PARAMS)})")
         staging = {k: need(data.get("staging", {}), k, "staging") for k in (
             "index", "stage_subindex", "commit_subindex", "discard_subindex", "counter_subindex")}
         log = {k: need(data.get("log", {}), k, "log") for k in (
@@ -179,4 +197,5 @@ class DriveProfile:
             log=log,
             test_run=test_run,
             tuner=tuner,
+            search_params=search_params,
         )

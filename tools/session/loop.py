@@ -39,13 +39,14 @@ from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
 from firmware_py.tables import StiffnessTable
+from tools import interrupt
 from tools.stiffness import default_table
 from tools.errors import ToolsError
 from tools.logs.atomic import atomic_write_json, atomic_write_text
 from tools.links.base import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
 from tools.links.base import FAULT_STATES, state_name
 from tools.logs.table import COLUMNS, records_to_columns
-from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+from tools.profiles.profile import DriveProfile
 
 
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
@@ -200,8 +201,11 @@ class TuningSession:
         *,
         progress: Callable[[str], None] | None = None,
         table: StiffnessTable | None = None,
+        observer: Callable[[str, dict], None] | None = None,
     ) -> None:
         self.link = link
+        # Told what happens (_emit); it must return at once (tools.live.hub queues and drops).
+        self.observer = observer
         self.profile = profile
         self.opt = options
         self.out = Path(out_dir)
@@ -237,7 +241,7 @@ class TuningSession:
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
         out = {}
-        for name in LOGICAL_PARAMS:
+        for name in self.profile.params:
             pm = self.profile.params[name]
             v = pm.to_eng(raw[name])
             out[name] = int(v) if name == "stiffness" else round(v, 6)
@@ -245,11 +249,21 @@ class TuningSession:
 
     def _raw_from_tuner(self, p: TunerParams) -> dict[str, int]:
         return {name: self.profile.params[name].to_raw(float(getattr(p, name)))
-                for name in LOGICAL_PARAMS}
+                for name in self.profile.params}
 
     def _apply(self, raw: dict[str, int]) -> None:
         self._counter = self.link.apply_raw(raw)
         self.current_raw = dict(raw)
+        self._emit("applied", params=self._eng(raw), param_set=int(self._counter))
+
+    def _emit(self, kind: str, **data) -> None:
+        """Tell the observer (if any) an event: started, samples, applied, window, state,
+        finished. An observer's error never reaches the session."""
+        if self.observer is not None:
+            try:
+                self.observer(kind, data)
+            except Exception:       # noqa: BLE001 - a view must not end a tuning session
+                pass
 
     def _restore(self, raw: dict[str, int], why: str) -> None:
         """Put a known set back; raises SessionError when even that fails."""
@@ -302,7 +316,9 @@ class TuningSession:
         if not chunks:
             return np.zeros(0, dtype=LOG_DTYPE)
         recs = np.concatenate(chunks)
-        self._write_log(records_to_columns(recs))
+        cols = records_to_columns(recs)
+        self._write_log(cols)
+        self._emit("samples", cols=cols)
         return recs
 
     def _collect_validation(self, n: int) -> dict[str, np.ndarray]:
@@ -366,6 +382,7 @@ class TuningSession:
             try:
                 self.link.start_program(self.opt.program)
                 self.link.enable()
+                self._emit("state", state="tuning")
                 self._tune(tuner)
                 self._keep_best()
             except _DriveFault as exc:
@@ -379,8 +396,9 @@ class TuningSession:
         except _Stall as exc:
             what = self._roll_back("stalled", str(exc), time.monotonic() - t0)
             raise SessionError(f"{exc}; {what}") from None
-        except BaseException:
+        except BaseException as exc:
             self._close_files()
+            self._emit("finished", result=None, status="error", error=str(exc))
             raise
         return self._finish(time.monotonic() - t0)
 
@@ -389,7 +407,9 @@ class TuningSession:
         """Snapshot the drive's set (params_before.json), open the files, make the tuner."""
         self.out.mkdir(parents=True, exist_ok=True)
         link = self.link
-        start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        start_raw = {name: link.read_raw(self.profile.params[name])
+                     for name in self.profile.params}
+        interrupt.pause_at("snapshot")
         atomic_write_json(self.out / "params_before.json", {
             "drive": link.description, "profile": self.profile.path,
             "engineering": self._eng(start_raw), "raw": start_raw})
@@ -398,6 +418,10 @@ class TuningSession:
         self._counter = link.param_set_counter()
         self._decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
         self._open_log()
+        self._emit("started", name=self.opt.name, program=self.opt.program,
+                   drive=link.description, params=self._eng(start_raw),
+                   max_windows=int(self.opt.max_windows), window_n=int(self.config.window_n),
+                   validate=bool(self.opt.validate))
         return AutoTuner(self.config, self.table, TunerParams(**self._eng(start_raw)))
 
     # -- steps 3-5: the tuning loop --------------------------------------------------------------
@@ -465,6 +489,7 @@ class TuningSession:
             self._apply_update(tuner, entry)
         self.progress(self._progress_line(entry))
         self._write_entry(entry)
+        interrupt.pause_at("window")
         return False
 
     def _evaluate(self, tuner: AutoTuner) -> tuple[dict, float]:
@@ -509,7 +534,8 @@ class TuningSession:
         entry["params_next"] = self._eng(new_raw)
         entry["changed"] = {
             k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
-            for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
+            for k in self.profile.params if new_raw[k] != self.current_raw[k]}
+        interrupt.pause_at("apply")
         try:
             self._apply(new_raw)
         except ApplyError as exc:
@@ -523,6 +549,7 @@ class TuningSession:
     def _write_entry(self, entry: dict) -> None:
         self._decisions_fh.write(json.dumps(entry) + "\n")
         self._decisions_fh.flush()
+        self._emit("window", entry=entry)
 
     # -- step 6: the ends ------------------------------------------------------------------------
     def _keep_best(self) -> None:
@@ -547,7 +574,7 @@ class TuningSession:
         finally:
             link.disable()      # whatever the restore did, the axis stops
         # What the drive holds now, read back from it (not what we think we wrote).
-        held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        held = {name: link.read_raw(self.profile.params[name]) for name in self.profile.params}
         self.current_raw = dict(held)
         statusword = link.statusword()
         atomic_write_json(self.out / "params_after.json", {
@@ -558,6 +585,7 @@ class TuningSession:
         self.status = status
         self.error = f"{why}: {done}"
         self.result = self._record(seconds)
+        self._emit("finished", result=self.result, status=status, error=self.error)
         return self.error if status == "interrupted" else done
 
     def _recover_from_fault(self, exc: "_DriveFault") -> None:
@@ -573,6 +601,8 @@ class TuningSession:
         if not (self.opt.validate and self.before is not None):
             return
         self.progress("validation window on the final set ...")
+        self._emit("state", state="validating")
+        interrupt.pause_at("validation")
         self.after_cols = self._collect_validation(self.config.window_n)
         self.after = summarize(self.after_cols, self.config)
         if score(_Ns(self.after)) > score(_Ns(self.before)) and self.current_raw != self.start_raw:
@@ -584,12 +614,17 @@ class TuningSession:
 
     def _finish(self, seconds: float) -> dict:
         """Drive off, files closed, params_after.json; the result record."""
-        self.link.disable()
+        link = self.link
+        link.disable()
         self._close_files()
+        # what the drive holds and its state, read back from it (as after a rollback)
+        held = {name: link.read_raw(self.profile.params[name]) for name in self.profile.params}
         atomic_write_json(self.out / "params_after.json", {
-            "drive": self.link.description, "profile": self.profile.path,
-            "engineering": self._eng(self.current_raw), "raw": self.current_raw})
+            "drive": link.description, "profile": self.profile.path,
+            "status": self.status, "statusword": link.statusword(),
+            "engineering": self._eng(held), "raw": held})
         self.result = self._record(seconds)
+        self._emit("finished", result=self.result, status=self.status, error=self.error)
         return self.result
 
     def _record(self, seconds: float) -> dict:

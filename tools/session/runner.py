@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 
+from tools import interrupt
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
 from tools.profiles.profile import DriveProfile
@@ -51,19 +52,23 @@ class _PendingTrace(can.Listener):
 
 
 def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None,
-                    done_with_drive=lambda: None) -> dict:
+                    done_with_drive=lambda: None, facts: dict | None = None) -> dict:
     """session.run(), ``done_with_drive()``, then report.md and the plots; an interrupted
-    session reports too."""
+    session reports too. ``facts``: what the caller knows of the drive that the session cannot
+    read (an emulator's noise seed and its source), added to the record before the report."""
     try:
         result = session.run()
     except (KeyboardInterrupt, SessionError):
         done_with_drive()
         if session.result is not None:       # rolled back: say so in report.md
             session.result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+            session.result.update(facts or {})
             write_report(session, session.result)
         raise
     done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
+    result.update(facts or {})
+    interrupt.pause_at("report")
     write_report(session, result)
     return result
 
@@ -83,8 +88,11 @@ def run_canopen_session(
     sdo_timeout_s: float = 0.5,
     heartbeat_timeout_s: float = 1.0,
     stream=None,
+    observer=None,
+    facts: dict | None = None,
 ) -> dict:
-    """One whole session on ``bus``; returns the scenario record (the JSON schema's entry)."""
+    """One whole session on ``bus``; returns the scenario record (the JSON schema's entry),
+    with ``facts`` (see ``_run_and_report``) in it."""
     stream = stream or sys.stderr
     trace = _PendingTrace()     # the folder and the trace file only once the drive answered
 
@@ -96,13 +104,15 @@ def run_canopen_session(
                        trace=trace, sdo_timeout_s=sdo_timeout_s,
                        consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
         trace.open(out_dir / f"trace.{trace_format}")
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
-        result = _run_and_report(session, true_inertia_ratio_pct)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
+        result = _run_and_report(session, true_inertia_ratio_pct, facts=facts)
         return result
     finally:
         try:
@@ -113,7 +123,7 @@ def run_canopen_session(
 
 def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
                        options: SessionOptions, out_dir: Path, *, quiet: bool = False,
-                       stream=None) -> dict:
+                       stream=None, observer=None) -> dict:
     """One whole session over Modbus TCP (no CAN trace: the folder has no trace file)."""
     from tools.links.modbus import ModbusLink
 
@@ -133,12 +143,14 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
             link.set_watchdog_ms(0)
 
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)     # only once the drive answered
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
         armed = _arm_watchdog(link, progress)
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
         return _run_and_report(session, None, disarm)
     finally:
         try:
