@@ -15,6 +15,9 @@ off (the power-on value). Modbus has no heartbeat, so this is how the drive noti
 that died: when no request came within the timeout, ``on_watchdog`` runs once (for a
 ``DriveEmulator``: ``communication_lost``, the fault reaction of a heartbeat loss); the next
 request re-arms it. The register is read and written alone (one register; anything else 02).
+The silence is counted in watched time: a stall of the server's own thread (a busy machine)
+does not count against the master, whose requests wait unread in the socket meanwhile
+(``CommWatchdog``).
 
 Exception codes (SDO abort -> Modbus exception, the table ``ABORT_TO_EXCEPTION``):
 
@@ -143,13 +146,25 @@ def parse_modbus_address(text: str) -> tuple[str, int]:
 
 # --- the communication watchdog ------------------------------------------------------------------
 class CommWatchdog:
-    """No request within ``timeout_ms`` (0 = off) -> ``on_expiry()`` once, until the next one."""
+    """No request within ``timeout_ms`` (0 = off) -> ``on_expiry()`` once, until the next one.
+
+    ``poll(now)`` is called every ``POLL_S``. The silence is counted in watched time: when a
+    poll comes late (this process or its server thread did not run, on a busy machine), the
+    time beyond one poll period is not counted (a poll up to one period late is jitter), because requests the master sent meanwhile
+    still wait in the socket, unread, and the poll would otherwise blame the master for the
+    server's own stall. A drive's firmware watchdog does not stall; a master that is really
+    gone stays silent through timely polls and the watchdog fires after ``timeout_ms`` of them
+    (later by the stalls, never earlier)."""
+
+    POLL_S = 0.01   # the period the server polls at [s]
 
     def __init__(self, on_expiry=None) -> None:
         self.timeout_ms = 0
         self.on_expiry = on_expiry
         self.expiries = 0            # how often it fired (diagnosis and tests)
+        self.stalled_s = 0.0         # the time not counted, summed (diagnosis and tests)
         self._last = time.monotonic()
+        self._polled: float | None = None
         self._expired = False
 
     def feed(self) -> None:
@@ -158,6 +173,11 @@ class CommWatchdog:
         self._expired = False
 
     def poll(self, now: float) -> None:
+        if self._polled is not None and now - self._polled > 2 * self.POLL_S:
+            blind = now - self._polled - self.POLL_S   # late: the server did not run
+            self._last = min(now, self._last + blind)
+            self.stalled_s += blind
+        self._polled = now
         if (self.timeout_ms and not self._expired
                 and now - self._last > self.timeout_ms / 1000.0):
             self._expired = True
@@ -470,7 +490,7 @@ def start_modbus_server(od: ObjectDictionary, unit_id: int, host: str = DEFAULT_
 
     async def watchdog() -> None:
         while True:
-            await asyncio.sleep(0.01)
+            await asyncio.sleep(CommWatchdog.POLL_S)
             try:
                 registers.watchdog.poll(time.monotonic())
             except Exception as exc:  # noqa: BLE001 - the server must keep serving

@@ -80,8 +80,13 @@ def test_watchdog_is_fed_by_requests_and_advance(rig):
     drive, _, link = rig
     _enabled(link)
     link.set_watchdog_ms(300)
-    link.advance(1.5)            # longer than the timeout: advance keeps the drive fed
+    t0 = time.monotonic()
+    link.advance(1.5)            # five times the timeout: advance keeps the drive fed
+    assert time.monotonic() - t0 >= 1.5
+    # it fed it in slices of a quarter of the timeout (75 ms), not of ADVANCE_SLICE_S (250 ms,
+    # which left 50 ms for a request to come late, less than a loaded machine takes)
     assert drive.state is State.OPERATION_ENABLED
+    assert drive.dictionary.get(0x603F) != 0x8130
     link.set_watchdog_ms(0)
 
 
@@ -115,3 +120,43 @@ def test_a_modbus_tune_clears_the_watchdog_when_it_ends(tmp_path, rig):
     assert link.read_watchdog_ms() == 0
     time.sleep(1.0)
     assert drive.state not in FAULTED
+
+
+def _polled(watchdog, start: float, until: float, step: float) -> float:
+    t = start
+    while t < until:
+        t += step
+        watchdog.poll(t)
+    return t
+
+
+def test_watchdog_counts_watched_time_only():
+    from drive_emulator.modbus_server import CommWatchdog
+    period = CommWatchdog.POLL_S
+    fired = []
+    dog = CommWatchdog(on_expiry=lambda: fired.append(1))
+    dog.timeout_ms = 300
+    dog.feed()
+    t0 = dog._last
+    dog.poll(t0)
+    # the server's own thread stalls for 1 s (a request waits unread in the socket): not the
+    # master's silence, so no expiry; the request read after the stall feeds it
+    dog.poll(t0 + 1.0)
+    assert not fired and dog.stalled_s > 0.9
+    dog.feed()
+    # a master that is gone: timely polls, no request -> it fires after 300 ms of them
+    t = dog._last
+    dog.poll(t)
+    t = _polled(dog, t, t + 0.29, period)
+    assert not fired
+    _polled(dog, t, t + 0.03, period)
+    assert fired == [1]
+    # and when every poll comes late (a loaded machine), it still fires, later, never earlier
+    fired.clear()
+    dog.feed()
+    t = dog._last
+    dog.poll(t)
+    t = _polled(dog, t, t + 0.3, 3 * period)
+    assert not fired
+    _polled(dog, t, t + 1.0, 3 * period)
+    assert fired == [1]

@@ -16,7 +16,8 @@ it does over CANopen. What the session needs, over registers:
   has no heartbeat, so a session arms it and the drive stops the axis when the requests stop.
 
 Modbus has no SYNC and no heartbeat: ``advance()`` sleeps, in slices of at most
-ADVANCE_SLICE_S each ended by a statusword read that keeps the watchdog fed, which suits a
+ADVANCE_SLICE_S (and of at most 1/WATCHDOG_FEEDS of the watchdog timeout this link armed),
+each ended by a statusword read that keeps the watchdog fed, which suits a
 drive in realtime timing. A drive in sync (lockstep) timing cannot be advanced over Modbus, so ``lockstep=True``
 is refused. There is no NMT either: the drive's CiA 402 machine is walked with the controlword
 alone (the emulator accepts it in PRE-OPERATIONAL, as it does for SDO).
@@ -42,6 +43,10 @@ from tools.profiles.profile import DriveProfile, ParamMap
 
 _EMPTY_LOG = LOG_EMPTY_SEQ  # newest/oldest seq of an empty log (0x2F10:03/04)
 ADVANCE_SLICE_S = 0.25      # longest wall time advance() goes without a request [s]
+# requests advance() makes at least per watchdog timeout when the link armed one: a slice is
+# at most a quarter of the timeout, so a request may come three slices late before the drive
+# stops the axis (a margin in proportion to the timeout, not a fixed time a busy machine eats)
+WATCHDOG_FEEDS = 4
 
 _EXCEPTION_NAMES = {
     1: "illegal function", 2: "illegal data address", 3: "illegal data value",
@@ -86,6 +91,7 @@ class ModbusLink(DriveLink):
         self._client = ModbusTcpClient(host, port=int(port), timeout=timeout_s, retries=retries)
         self._lock = threading.Lock()  # the pymodbus client serves one request at a time
         self._closed = False
+        self._watchdog_ms = 0          # the timeout this link armed (0: off)
         self._resolve()
 
     # -- the profile's objects as registers --------------------------------------------------
@@ -299,17 +305,22 @@ class ModbusLink(DriveLink):
         self._call(f"writing {timeout_ms} to the watchdog (holding register {WATCHDOG_ADDRESS})",
                    lambda: self._client.write_register(WATCHDOG_ADDRESS, int(timeout_ms),
                                                        device_id=self.unit_id))
+        self._watchdog_ms = int(timeout_ms)
 
     def read_watchdog_ms(self) -> int:
         return self._read_regs(Table.HOLDING, WATCHDOG_ADDRESS, 1, "reading the watchdog")[0]
 
     # -- time --------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
-        """Sleep (the drive runs on its own clock) in slices of at most ADVANCE_SLICE_S, each
-        ended by a statusword read: the drive still answers, and its watchdog is fed."""
+        """Sleep (the drive runs on its own clock) in slices of at most ADVANCE_SLICE_S and of at
+        most 1/WATCHDOG_FEEDS of the watchdog timeout armed through this link, each ended by a
+        statusword read: the drive still answers, and its watchdog is fed."""
         end = time.monotonic() + max(0.0, seconds)
+        slice_s = ADVANCE_SLICE_S
+        if self._watchdog_ms:
+            slice_s = min(slice_s, self._watchdog_ms / 1000.0 / WATCHDOG_FEEDS)
         while True:
-            interrupt.sleep(min(ADVANCE_SLICE_S, max(0.0, end - time.monotonic())))
+            interrupt.sleep(min(slice_s, max(0.0, end - time.monotonic())))
             self.check_alive()
             if time.monotonic() >= end:
                 return
