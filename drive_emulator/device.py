@@ -60,6 +60,7 @@ from pathlib import Path
 
 import can
 
+from protocol.canbus import FramePayload
 from protocol.cobid import (check_node_id, emcy_cobid, heartbeat_cobid, sdo_rx_cobid,
                             sdo_tx_cobid)
 from protocol.emcy import EmcyCode, ErrorRegister, build_emcy
@@ -335,7 +336,8 @@ class DriveEmulator:
 
     def _send(self, can_id: int, data: bytes) -> None:
         try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            self.bus.send(can.Message(arbitration_id=can_id, data=FramePayload(data),
+                                      is_extended_id=False))
         except Exception as exc:          # a full queue or a bus gone: the frame is lost
             self.counters.send_errors += 1
             self._last_exception = exc

@@ -507,9 +507,10 @@ class ObjectDictionary:
         reader = self._readers.get(k)
         if reader is not None:
             return encode(reader())
-        with self._lock:
-            value = self._values[k]
-        return encode(value)   # stored values are immutable: encode unlocked
+        # no lock: every writer replaces a value with one dict store and stored values are
+        # immutable, and one dict read is atomic (the GIL; a per-dict lock without it), so
+        # this sees the old value or the new one, never a mix
+        return encode(self._values[k])
 
     def check_writable(self, index: int, sub: int) -> OdEntry:
         """The entry when a remote write is allowed; RO/CONST -> 0x06010002."""

@@ -285,6 +285,10 @@ class _State:
 
 
 _KIND = SimpleNamespace(**_Transfer.__members__)   # see _CCS
+# the three constants handle_all tests on every frame, as module globals
+_IDLE_KIND = _Transfer.IDLE
+_BLOCK_DOWNLOAD_KIND = _Transfer.BLOCK_DOWNLOAD
+_ABORT_CCS = int(f.ClientCommand.ABORT)
 
 
 # no transfer open; never changed in place (every service checks the kind before it writes to
@@ -350,14 +354,22 @@ class SdoServer:
     def handle_all(self, data: bytes) -> list[bytes]:
         """Answer one request with every frame it calls for, in order (none, one, or a
         whole block of a block upload). Never raises."""
+        data = bytes(data)
         with self._lock:
             now = self._clock()
-            if self._s.kind is not _KIND.IDLE and now - self._last_s > self.timeout_s:
-                self._s = _IDLE
+            s = self._s
+            if s.kind is not _IDLE_KIND and now - self._last_s > self.timeout_s:
+                self._s = s = _IDLE
                 self.expired_transfers += 1
             self._last_s = now
             try:
-                out = self._handle(bytes(data))
+                # an 8-byte request outside a block download goes to its service directly
+                # (what _handle decides for it, one call less per frame); _handle takes the rest
+                if len(data) == 8 and s.kind is not _BLOCK_DOWNLOAD_KIND and (
+                        ccs := data[0] >> 5) != _ABORT_CCS:
+                    out = self._SERVICES[ccs](self, data)
+                else:
+                    out = self._handle(data)
             except SdoAbortError as exc:
                 self._s = _IDLE
                 return [build_abort(exc.index, exc.subindex, exc.code)]
@@ -366,9 +378,9 @@ class SdoServer:
                 index, sub = self._s.index, self._s.sub
                 self._s = _IDLE
                 return [build_abort(index, sub, SdoAbortCode.GENERAL)]
-        if out is None:
-            return []
-        return out if isinstance(out, list) else [out]
+        if out.__class__ is list:   # a block of a block upload
+            return out
+        return [] if out is None else [out]
 
     def _at(self, index: int, sub: int) -> _State:
         s = self._request
