@@ -106,3 +106,34 @@ def test_remote_error_and_29_bit_frames_are_not_dispatched():
     finally:
         port.close()
         raw.shutdown()
+
+
+def test_frame_payload_copies_into_an_independent_equal_bytearray():
+    import copy
+
+    from protocol.canbus import FramePayload
+    original = FramePayload(b"\x01\x02\x03\x04\x05\x06\x07\x08")
+    msg = can.Message(arbitration_id=0x581, data=original, is_extended_id=False)
+    assert msg.data is original                      # can.Message keeps a bytearray as it is
+    dup = copy.deepcopy(msg)
+    assert isinstance(dup.data, bytearray) and dup.data is not original
+    assert dup.data == bytearray(range(1, 9)) and dup.dlc == 8
+    original[0] = 0xFF                               # the copy is independent
+    assert dup.data[0] == 0x01
+    assert copy.deepcopy(FramePayload()) == bytearray()
+
+
+def test_a_frame_sent_by_the_port_arrives_whole_at_a_plain_python_can_bus():
+    channel = f"port-{uuid.uuid4().hex}"
+    port = CanPort(can.Bus(interface="virtual", channel=channel), owns_bus=True)
+    peer = can.Bus(interface="virtual", channel=channel)
+    try:
+        payload = bytearray(b"\x43\x00\x20\x00\x78\x56\x34\x12")
+        port.send(0x589, payload)
+        payload[0] = 0                              # the port sent a copy of the caller's data
+        msg = peer.recv(timeout=2)
+        assert msg is not None and msg.arbitration_id == 0x589 and not msg.is_extended_id
+        assert bytes(msg.data) == b"\x43\x00\x20\x00\x78\x56\x34\x12" and msg.dlc == 8
+    finally:
+        port.close()
+        peer.shutdown()
