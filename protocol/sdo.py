@@ -285,9 +285,10 @@ class _State:
 
 
 _KIND = SimpleNamespace(**_Transfer.__members__)   # see _CCS
-# the three constants handle_all tests on every frame, as module globals
+# the constants tested on every frame, as module globals
 _IDLE_KIND = _Transfer.IDLE
 _BLOCK_DOWNLOAD_KIND = _Transfer.BLOCK_DOWNLOAD
+_UPLOAD_KIND = _Transfer.UPLOAD
 _ABORT_CCS = int(f.ClientCommand.ABORT)
 
 
@@ -490,20 +491,25 @@ class SdoServer:
         return build_initiate(_SCS.INITIATE_UPLOAD, index, sub, None, len(data))
 
     def _upload_segment(self, data: bytes) -> bytes:
-        _cs, t = parse_toggle(data)
+        # one per 7 bytes of a segmented upload, so in one step: parse_toggle and build_segment
+        # inlined (the caller checked the 8 bytes; tests/protocol/test_sdo_fastpath.py holds the
+        # frames to SDO_SEGMENT)
         s = self._s
-        if s.kind is not _KIND.UPLOAD:
+        if s.kind is not _UPLOAD_KIND:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
+        t = data[0] >> 4 & 1
         if t != s.toggle:
             return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
-        chunk = s.data[s.offset : s.offset + 7]
-        s.offset += len(chunk)
-        last = s.offset >= len(s.data)
-        frame = build_segment(_SCS.UPLOAD_SEGMENT, s.toggle, chunk, last)
+        offset = s.offset
+        chunk = s.data[offset : offset + 7]
+        s.offset = offset = offset + len(chunk)
+        last = offset >= len(s.data)
+        # scs 0 (upload segment) | t | n unused bytes | c; struct pads the chunk with zeros
+        frame = _CMD_DATA.pack(t << 4 | (7 - len(chunk)) << 1 | last, chunk)
         if last:
             self._s = _IDLE
         else:
-            s.toggle ^= 1
+            s.toggle = t ^ 1
         return frame
 
 

@@ -199,6 +199,33 @@ def test_server_expedited_upload_response_matches_sdo_initiate(index, sub, data)
         index=index, subindex=sub, data=data.ljust(4, b"\x00")))
 
 
+@settings(deadline=None)   # the machine's load is no failure of the agreement
+@given(data=st.binary(min_size=5, max_size=60), wrong_toggle_at=st.integers(0, 10))
+def test_server_upload_segments_match_sdo_segment_and_the_toggle_rule(data, wrong_toggle_at):
+    """Every upload segment response equals its SDO_SEGMENT built by construct (toggle, unused
+    byte count, last flag, zero padding), and a request with the wrong toggle gets 0x05030000."""
+    od = ObjectDictionary()
+    od.add(OdEntry(0x2001, 0, "blob", DataType.DOMAIN, Access.RO, data))
+    server = sdo.SdoServer(od, 1)
+    server.handle(sdo.build_initiate_upload_request(0x2001, 0))
+    chunks = [data[i:i + 7] for i in range(0, len(data), 7)]
+    for k, chunk in enumerate(chunks):
+        toggle = k & 1
+        if k == wrong_toggle_at:
+            response = server.handle(sdo.build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle ^ 1))
+            assert response == sdo.build_abort(0x2001, 0, 0x05030000)
+            assert not server.busy
+            return
+        response = server.handle(sdo.build_toggle(f.ClientCommand.UPLOAD_SEGMENT, toggle))
+        last = k == len(chunks) - 1
+        assert response == f.build(f.SDO_SEGMENT, dict(
+            command=dict(cs=f.ServerCommand.UPLOAD_SEGMENT, t=toggle, n=7 - len(chunk), c=last),
+            data=chunk.ljust(7, b"\x00")))
+        assert server.busy is not last
+    # no transfer open any more: a segment request is refused
+    assert server.handle(sdo.build_toggle(f.ClientCommand.UPLOAD_SEGMENT, 0))[:1] == b"\x80"
+
+
 # --- block upload, the client's frames ---------------------------------------------------
 @settings(deadline=None)   # the machine's load is no failure of the agreement
 @given(index=u16, sub=u8, blksize=u8, crc=st.booleans(), pst=u8)

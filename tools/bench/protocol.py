@@ -231,19 +231,22 @@ def _run(quick: bool, figures: dict) -> None:
 
         # (ours, canopen, operations per side and round, unit of one operation)
         n = 50 if quick else 300
+        # segmented transfers: 6 per side and round (147 round trips each); with 2, one
+        # transfer that met a load spike of another process moved a round's median by half
+        n_seg = 2 if quick else 6
         pairs = {
             "sdo_server_expedited_upload": (lambda: co_ours.upload(0x2000, 0),
                                             lambda: co_theirs.upload(0x2000, 0), n, 1.0),
             "sdo_server_expedited_download": (lambda: co_ours.download(0x2000, 0, word),
                                               lambda: co_theirs.download(0x2000, 0, word), n, 1.0),
             "sdo_server_segmented_upload_kB": (lambda: co_ours.upload(0x2001, 0),
-                                               lambda: co_theirs.upload(0x2001, 0), 2, kb),
+                                               lambda: co_theirs.upload(0x2001, 0), n_seg, kb),
             "sdo_client_expedited_upload": (lambda: ours.upload(0x2000, 0),
                                             lambda: co_ours.upload(0x2000, 0), n, 1.0),
             "sdo_client_expedited_download": (lambda: ours.download(0x2000, 0, word),
                                               lambda: co_ours.download(0x2000, 0, word), n, 1.0),
             "sdo_client_segmented_upload_kB": (lambda: ours.upload(0x2001, 0),
-                                               lambda: co_ours.upload(0x2001, 0), 2, kb),
+                                               lambda: co_ours.upload(0x2001, 0), n_seg, kb),
             "sdo_client_block_upload_kB": (lambda: ours.upload_block(0x2001, 0), block_upload,
                                            10, kb),
         }
