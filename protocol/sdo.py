@@ -23,6 +23,7 @@ frame formats and CRC, and a reader checks each step of one against the other.
 
 from __future__ import annotations
 
+import binascii
 import contextlib
 import queue
 import struct
@@ -206,12 +207,11 @@ def parse_block_segment(frame: bytes) -> tuple[bool, int, bytes]:
 
 
 def crc16_ccitt(data: bytes, crc: int = 0) -> int:
-    """CRC of SDO block transfer (CiA 301): polynomial 0x1021, initial value 0, no reflection."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+    """CRC of SDO block transfer (CiA 301): polynomial 0x1021, initial value 0, no reflection,
+    i.e. CRC-16/XMODEM, which is what ``binascii.crc_hqx`` computes (in C: the bit loop in
+    Python took about 1 ms per kB, a tenth of a 1 kB block upload; tests/protocol/
+    test_sdo_block.py holds it to that bit loop)."""
+    return binascii.crc_hqx(data, crc)
 
 
 def build_block_upload_initiate(index: int, sub: int, blksize: int = 127, *, crc: bool = True,

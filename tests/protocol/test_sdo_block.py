@@ -9,6 +9,7 @@ initial 0), an independent implementation.
 import binascii
 
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from protocol.errors import SdoAbortError
 from protocol.sdo import SdoClient, SdoServer, crc16_ccitt
@@ -40,6 +41,21 @@ def crc_le(data: bytes) -> str:
 def test_crc16_matches_binascii_and_check_value():
     assert crc16_ccitt(b"123456789") == binascii.crc_hqx(b"123456789", 0) == 0x31C3
     assert crc16_ccitt(b"") == 0
+
+
+def _crc_bitwise(data: bytes, crc: int = 0) -> int:
+    """CiA 301's CRC bit by bit (polynomial 0x1021, initial value crc, no reflection)."""
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+@settings(deadline=None)
+@given(data=st.binary(max_size=300), start=st.integers(0, 0xFFFF))
+def test_crc_matches_the_bitwise_definition(data, start):
+    assert crc16_ccitt(data, start) == _crc_bitwise(data, start)
 
 
 def test_block_upload_string_one_block_with_crc(srv):
