@@ -23,6 +23,7 @@ frame formats and CRC, and a reader checks each step of one against the other.
 
 from __future__ import annotations
 
+import binascii
 import contextlib
 import queue
 import struct
@@ -206,12 +207,11 @@ def parse_block_segment(frame: bytes) -> tuple[bool, int, bytes]:
 
 
 def crc16_ccitt(data: bytes, crc: int = 0) -> int:
-    """CRC of SDO block transfer (CiA 301): polynomial 0x1021, initial value 0, no reflection."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+    """CRC of SDO block transfer (CiA 301): polynomial 0x1021, initial value 0, no reflection,
+    i.e. CRC-16/XMODEM, which is what ``binascii.crc_hqx`` computes (in C: the bit loop in
+    Python took about 1 ms per kB, a tenth of a 1 kB block upload; tests/protocol/
+    test_sdo_block.py holds it to that bit loop)."""
+    return binascii.crc_hqx(data, crc)
 
 
 def build_block_upload_initiate(index: int, sub: int, blksize: int = 127, *, crc: bool = True,
@@ -285,6 +285,11 @@ class _State:
 
 
 _KIND = SimpleNamespace(**_Transfer.__members__)   # see _CCS
+# the constants tested on every frame, as module globals
+_IDLE_KIND = _Transfer.IDLE
+_BLOCK_DOWNLOAD_KIND = _Transfer.BLOCK_DOWNLOAD
+_UPLOAD_KIND = _Transfer.UPLOAD
+_ABORT_CCS = int(f.ClientCommand.ABORT)
 
 
 # no transfer open; never changed in place (every service checks the kind before it writes to
@@ -350,14 +355,22 @@ class SdoServer:
     def handle_all(self, data: bytes) -> list[bytes]:
         """Answer one request with every frame it calls for, in order (none, one, or a
         whole block of a block upload). Never raises."""
+        data = bytes(data)
         with self._lock:
             now = self._clock()
-            if self._s.kind is not _KIND.IDLE and now - self._last_s > self.timeout_s:
-                self._s = _IDLE
+            s = self._s
+            if s.kind is not _IDLE_KIND and now - self._last_s > self.timeout_s:
+                self._s = s = _IDLE
                 self.expired_transfers += 1
             self._last_s = now
             try:
-                out = self._handle(bytes(data))
+                # an 8-byte request outside a block download goes to its service directly
+                # (what _handle decides for it, one call less per frame); _handle takes the rest
+                if len(data) == 8 and s.kind is not _BLOCK_DOWNLOAD_KIND and (
+                        ccs := data[0] >> 5) != _ABORT_CCS:
+                    out = self._SERVICES[ccs](self, data)
+                else:
+                    out = self._handle(data)
             except SdoAbortError as exc:
                 self._s = _IDLE
                 return [build_abort(exc.index, exc.subindex, exc.code)]
@@ -366,9 +379,9 @@ class SdoServer:
                 index, sub = self._s.index, self._s.sub
                 self._s = _IDLE
                 return [build_abort(index, sub, SdoAbortCode.GENERAL)]
-        if out is None:
-            return []
-        return out if isinstance(out, list) else [out]
+        if out.__class__ is list:   # a block of a block upload
+            return out
+        return [] if out is None else [out]
 
     def _at(self, index: int, sub: int) -> _State:
         s = self._request
@@ -478,20 +491,25 @@ class SdoServer:
         return build_initiate(_SCS.INITIATE_UPLOAD, index, sub, None, len(data))
 
     def _upload_segment(self, data: bytes) -> bytes:
-        _cs, t = parse_toggle(data)
+        # one per 7 bytes of a segmented upload, so in one step: parse_toggle and build_segment
+        # inlined (the caller checked the 8 bytes; tests/protocol/test_sdo_fastpath.py holds the
+        # frames to SDO_SEGMENT)
         s = self._s
-        if s.kind is not _KIND.UPLOAD:
+        if s.kind is not _UPLOAD_KIND:
             return self._abort(SdoAbortCode.INVALID_COMMAND)
+        t = data[0] >> 4 & 1
         if t != s.toggle:
             return self._abort(SdoAbortCode.TOGGLE_NOT_ALTERNATED)
-        chunk = s.data[s.offset : s.offset + 7]
-        s.offset += len(chunk)
-        last = s.offset >= len(s.data)
-        frame = build_segment(_SCS.UPLOAD_SEGMENT, s.toggle, chunk, last)
+        offset = s.offset
+        chunk = s.data[offset : offset + 7]
+        s.offset = offset = offset + len(chunk)
+        last = offset >= len(s.data)
+        # scs 0 (upload segment) | t | n unused bytes | c; struct pads the chunk with zeros
+        frame = _CMD_DATA.pack(t << 4 | (7 - len(chunk)) << 1 | last, chunk)
         if last:
             self._s = _IDLE
         else:
-            s.toggle ^= 1
+            s.toggle = t ^ 1
         return frame
 
 
