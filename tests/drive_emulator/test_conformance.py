@@ -223,9 +223,13 @@ def test_abort_connection_disable_voltage_and_quick_stop_stop_the_axis(rig, opti
 
 def test_abort_connection_0_keeps_the_axis_moving(rig):
     emulator, _ = moving_in_pv(rig, 0)
+    # the mean velocity over 0.3 s of drive time (one sample could sit on a load bump or noise)
+    t0, p0 = emulator.axis.t_s, emulator.axis.act_pos_mm
     time.sleep(0.3)
+    t1, p1 = emulator.axis.t_s, emulator.axis.act_pos_mm
     assert emulator.state is State.OPERATION_ENABLED
-    assert abs(emulator.axis.act_vel_mm_s - 100.0) < 10.0
+    assert t1 - t0 > 0.1
+    assert abs((p1 - p0) / (t1 - t0) - 100.0) < 10.0
 
 
 def test_abort_connection_quick_stop_on_heartbeat_loss_reports_and_resets_the_error(rig):
