@@ -38,6 +38,7 @@ from firmware_py.autotuner import AutoTuner
 from firmware_py.config import TunerConfig
 from firmware_py.metrics import preprocess, window_metrics
 from firmware_py.params import TunerParams
+from firmware_py.product import Phase, ProductConfig, ProductTuner, Rule, RULE_TEXT
 from firmware_py.tables import StiffnessTable
 from tools.stiffness import default_table
 from tools.errors import ToolsError
@@ -101,6 +102,13 @@ class SessionOptions:
     poll_s: float = 5.0  # drive time between log reads [s]
     validate: bool = True
     tuner_overrides: dict = field(default_factory=dict)
+    method: str = "product"  # "product" (firmware_py.product) or "paper" (firmware_py.autotuner)
+
+
+METHODS = ("product", "paper")
+PRODUCT_POLL_S = 0.1  # product: log read every record, so a write lands in the stroke's dwell
+FAST_LOOK_S = 0.5     # product: drive time of the one fast look per window [s]
+FAST_LOOK_AFTER = 30  # ... taken this many samples into the window (mid-stroke, at speed)
 
 
 def tuner_config(profile: DriveProfile, options: SessionOptions) -> TunerConfig:
@@ -130,6 +138,26 @@ def tuner_config(profile: DriveProfile, options: SessionOptions) -> TunerConfig:
     except (TypeError, ValueError) as exc:
         raise SessionError(f"bad tuner configuration (profile {profile.path} [tuner] and "
                            f"--tuner): {exc}") from None
+
+
+def product_config(profile: DriveProfile, options: SessionOptions) -> ProductConfig:
+    """The product method's configuration: its defaults, with the facts of the drive from the
+    profile's [tuner] section that it shares with the paper's (the 100 ms velocity noise
+    ``zcr_deadband``, the smallest ramp torque ``min_cmd_trq_pct``, the torque lag
+    ``torque_factor_lag_samples``) and the drive's limits."""
+    t = dict(profile.tuner)
+    t.update(options.tuner_overrides)
+    kw = {}
+    if "zcr_deadband" in t:
+        kw["zcr_deadband_mm_s"] = float(t["zcr_deadband"])
+    if "min_cmd_trq_pct" in t:
+        kw["min_cmd_trq_pct"] = float(t["min_cmd_trq_pct"])
+    if "torque_factor_lag_samples" in t:
+        kw["lag_samples"] = int(t["torque_factor_lag_samples"])
+    try:
+        return ProductConfig(**kw)
+    except (TypeError, ValueError) as exc:
+        raise SessionError(f"bad product-method configuration: {exc}") from None
 
 
 def score(m) -> float:
@@ -207,7 +235,14 @@ class TuningSession:
         self.out = Path(out_dir)
         self.progress = progress or (lambda line: None)
         self.table = table or default_table()
+        if options.method not in METHODS:
+            raise SessionError(f"unknown tuning method {options.method!r} "
+                               f"(known: {', '.join(METHODS)})")
         self.config = tuner_config(profile, options)
+        self.product_config = product_config(profile, options)
+        self.drive_time_s = 0.0                    # drive time of the session [s]
+        self.converged_drive_time_s: float | None = None
+        self.product: dict = {}                    # what the product method found
         self.settle_tol = float(getattr(self.config, "inertia_settle_tol", 0.0) or 0.05)
         self.lost_records = 0
         self.discarded_records = 0
@@ -363,16 +398,21 @@ class TuningSession:
         t0 = time.monotonic()
         tuner = self._start()
         try:
-            try:
+            if self.opt.method == "product":
                 self.link.start_program(self.opt.program)
                 self.link.enable()
-                self._tune(tuner)
-                self._keep_best()
-            except _DriveFault as exc:
-                self._recover_from_fault(exc)
-            # The validation window moves the axis on the final set: a signal there rolls
-            # back like one during the windows.
-            self._validate()
+                self._tune_product(tuner)
+            else:
+                try:
+                    self.link.start_program(self.opt.program)
+                    self.link.enable()
+                    self._tune(tuner)
+                    self._keep_best()
+                except _DriveFault as exc:
+                    self._recover_from_fault(exc)
+                # The validation window moves the axis on the final set: a signal there rolls
+                # back like one during the windows.
+                self._validate()
         except KeyboardInterrupt:
             self._interrupted(time.monotonic() - t0)
             raise
@@ -398,6 +438,9 @@ class TuningSession:
         self._counter = link.param_set_counter()
         self._decisions_fh = open(self.out / "decisions.jsonl", "w", encoding="utf-8")
         self._open_log()
+        if self.opt.method == "product":
+            return ProductTuner(self.product_config, self.table,
+                                TunerParams(**self._eng(start_raw)))
         return AutoTuner(self.config, self.table, TunerParams(**self._eng(start_raw)))
 
     # -- steps 3-5: the tuning loop --------------------------------------------------------------
@@ -524,6 +567,201 @@ class TuningSession:
         self._decisions_fh.write(json.dumps(entry) + "\n")
         self._decisions_fh.flush()
 
+    # -- the product method (firmware_py.product): the same loop, its own block ------------------
+    def _tune_product(self, tuner: ProductTuner) -> None:
+        """Feed every log record to the product block, one record per cycle; apply its sets;
+        on a drive fault tell the block (it backs off), reset the fault and go on; one fast
+        look per window where the link has one. Ends when the block is done (its validation
+        window measured) or failed; then the final set is compared with the start set."""
+        _, newest = self.link.log_bounds()
+        self._next_seq = newest + 1
+        tuner.inp.execute = True
+        tuner.cycle()
+        self._last_record_wall = time.monotonic()
+        fast = getattr(self.link, "fast_look", None)
+        self._fast_taken = -1
+        poll = min(self.opt.poll_s, PRODUCT_POLL_S)
+        while True:
+            self.link.advance(poll)
+            self.drive_time_s += poll
+            try:
+                self._check_fault()
+            except _DriveFault as exc:
+                self._product_fault(tuner, exc)
+                if tuner.out.error:
+                    break
+                continue
+            recs = self._fetch()
+            self._check_stall(recs)
+            for rec in recs:
+                if int(rec["param_set"]) != (self._counter & 0xFFFF):
+                    self.discarded_records += 1
+                    continue
+                self._product_cycle(tuner, rec)
+                if tuner.out.done or tuner.out.error:
+                    break
+            if tuner.out.done or tuner.out.error:
+                break
+            if fast is not None and tuner.out.window_open \
+                    and self._fast_taken != tuner.out.windows_evaluated \
+                    and self._window_samples >= FAST_LOOK_AFTER:
+                self._fast_taken = tuner.out.windows_evaluated
+                look = fast(FAST_LOOK_S)
+                if look is not None:
+                    self.drive_time_s += FAST_LOOK_S
+                    tuner.inp.fast_valid = True
+                    tuner.inp.fast_vel_err_rms = float(look.vel_err_rms_mm_s)
+                    tuner.inp.fast_dominant_hz = float(look.dominant_hz)
+        out = tuner.out
+        if out.error:
+            self.status = "tuner_error"
+            self.error = f"the product tuner stopped with error {out.error_id.name}"
+            self._restore(self.start_raw, self.error)
+            return
+        self.status = "converged"
+        self._product_validate(tuner)
+
+    _window_samples = 0
+
+    def _product_cycle(self, tuner: ProductTuner, rec) -> None:
+        inp = tuner.inp
+        inp.cmd_vel = float(rec["cmd_vel"])
+        inp.act_vel = float(rec["act_vel"])
+        inp.cmd_pos = float(rec["cmd_pos"])
+        inp.act_pos = float(rec["act_pos"])
+        inp.cmd_trq = float(rec["cmd_trq"])
+        inp.act_trq = float(rec["act_trq"])
+        n = tuner.out.windows_evaluated
+        tuner.cycle()
+        out = tuner.out
+        self._window_samples = self._window_samples + 1 if out.window_open else 0
+        if out.windows_evaluated != n:
+            inp.fast_valid = False
+            self._product_window(tuner)
+        if out.update_ready:
+            self._product_apply(tuner)
+
+    def _product_apply(self, tuner: ProductTuner) -> None:
+        new_raw = self._raw_from_tuner(tuner.out.params)
+        if tuner.out.phase == Phase.VALIDATE and self.converged_drive_time_s is None:
+            self.converged_drive_time_s = self.drive_time_s
+        try:
+            self._apply(new_raw)
+        except ApplyError as exc:
+            self._restore(self.start_raw, str(exc))
+            raise SessionError(f"{exc}; the starting parameters were restored") from None
+        tuner.inp.applied = True
+        tuner.cycle()
+        tuner.inp.applied = False
+
+    def _product_fault(self, tuner: ProductTuner, exc: "_DriveFault") -> None:
+        """A drive fault: the block backs off; fault reset, its set applied, enabled again."""
+        self.progress(f"drive fault (statusword 0x{exc.statusword:04X}) at level "
+                      f"{tuner.out.params.stiffness}: backing off")
+        self.product.setdefault("faults", []).append(
+            {"drive_time_s": round(self.drive_time_s, 1), "statusword": exc.statusword,
+             "stiffness": int(tuner.out.params.stiffness)})
+        self.link.fault_reset()
+        tuner.inp.fault = True
+        tuner.cycle()
+        tuner.inp.fault = False
+        if tuner.out.error:
+            return
+        self._write_entry({"window": None, "event": "drive_fault",
+                           "rule": tuner.out.rule.name.lower(),
+                           "why": RULE_TEXT.get(tuner.out.rule, ""),
+                           "params_next": self._eng(self._raw_from_tuner(tuner.out.params))})
+        if tuner.out.update_ready:
+            self._product_apply(tuner)
+        self.link.enable()
+
+    def _product_cols(self, tuner: ProductTuner) -> dict[str, np.ndarray]:
+        w = tuner.window()
+        cols = {c: w[k] for k, c in enumerate(("cmd_vel_mm_s", "act_vel_mm_s", "cmd_pos_mm",
+                                                "act_pos_mm", "cmd_trq_pct", "act_trq_pct"))}
+        cols["seq"] = np.arange(w.shape[1])
+        return cols
+
+    def _product_window(self, tuner: ProductTuner) -> None:
+        out = tuner.out
+        cols = self._product_cols(tuner)
+        if out.phase == Phase.DONE and out.validated:
+            self.after_cols = cols
+            self.after = summarize(cols, self.config)
+        elif self.before is None:
+            self.before_cols = cols
+            self.before = summarize(cols, self.config)
+            self.before["start_set_faulted"] = bool(out.faults)
+        tf = out.torque_factor
+        entry = {
+            "window": int(out.windows_evaluated),
+            "param_set": int(self._counter),
+            "phase": Phase(out.phase).name,
+            "rule": out.rule.name.lower(),
+            "why": RULE_TEXT.get(out.rule, ""),
+            "metrics": {"mae_vel": out.mae_vel, "mae_pos": out.mae_pos, "zcr": out.zcr,
+                        "torque_factor": tf if tf == tf else None, "samples": out.window_n,
+                        "peak_pos_err_mm": out.peak_pos_err_mm,
+                        "peak_vel_mm_s": out.peak_vel_mm_s, "peak_trq_pct": out.peak_trq_pct,
+                        "oscillating": out.oscillating},
+            "score": out.score,
+            "fast_look": ({"vel_err_rms_mm_s": tuner.inp.fast_vel_err_rms,
+                           "dominant_hz": tuner.inp.fast_dominant_hz}
+                          if self._fast_taken == out.windows_evaluated - 1 else None),
+            "params": self._eng(self.current_raw),
+            "drive_time_s": round(self.drive_time_s, 1),
+            "samples_skipped": int(out.samples_skipped),
+            "lost_records": int(self.lost_records),
+        }
+        if out.update_ready:
+            nxt = self._eng(self._raw_from_tuner(out.params))
+            entry["params_next"] = nxt
+            entry["changed"] = {k: [entry["params"][k], nxt[k]] for k in nxt
+                                if nxt[k] != entry["params"][k]}
+        flat = dict(entry["metrics"])
+        flat["inertia_ratio_pct"] = entry["params"]["inertia_ratio_pct"]
+        flat["stiffness"] = entry["params"]["stiffness"]
+        flat["phase"] = entry["phase"]
+        self.windows.append(flat)
+        if out.inertia_estimate_pct == out.inertia_estimate_pct:
+            self.inertia_estimate = float(out.inertia_estimate_pct)
+        self.progress(f"window {entry['window']:>2} {entry['phase']:<10} MAE_vel "
+                      f"{out.mae_vel:6.2f} mm/s  MAE_pos {out.mae_pos:6.2f} mm  R "
+                      f"{entry['params']['stiffness']}  inertia "
+                      f"{entry['params']['inertia_ratio_pct']:.0f} %  {entry['rule']}")
+        self._write_entry(entry)
+
+    def _product_validate(self, tuner: ProductTuner) -> None:
+        """The block's validation window against the start set's window: worse beyond the
+        noise in either error (and no start-set fault) -> the snapshot goes back."""
+        out = tuner.out
+        k = tuner.config.noise_k
+        nv = out.noise_vel_mm_s if out.noise_vel_mm_s == out.noise_vel_mm_s else 0.0
+        npos = out.noise_pos_mm if out.noise_pos_mm == out.noise_pos_mm else 0.0
+        self.product.update({
+            "noise": {"method": "repeated windows (the settled inertia set measured twice)",
+                      "mae_vel_mm_s": round(nv, 4), "mae_pos_mm": round(npos, 4),
+                      "worse_means": f"above the reference by more than {k:g} x the noise"},
+            "samples_skipped": int(out.samples_skipped),
+            "pos_scale": round(out.pos_scale, 4),
+            "highest_stable_level": int(out.highest_stable_level),
+            "rules": {r.name.lower(): int(out.rule_counts[r]) for r in Rule
+                      if out.rule_counts[r]},
+        })
+        if self.after is None or self.before is None:
+            return
+        if self.before.get("start_set_faulted"):
+            return
+        worse = (self.after["mae_vel"] > self.before["mae_vel"] + k * nv
+                 or self.after["mae_pos"] > self.before["mae_pos"] + k * npos)
+        if worse and self.current_raw != self.start_raw:
+            self._restore(self.start_raw, "validation")
+            self.status = "restored_start"
+            self.error = (f"the final set measured worse than the starting set beyond the noise "
+                          f"(MAE_vel {self.after['mae_vel']:.2f} vs {self.before['mae_vel']:.2f} "
+                          f"mm/s, MAE_pos {self.after['mae_pos']:.2f} vs "
+                          f"{self.before['mae_pos']:.2f} mm): the starting set was restored")
+
     # -- step 6: the ends ------------------------------------------------------------------------
     def _keep_best(self) -> None:
         """With keep_best, a session that ended normally goes back to its best measured set."""
@@ -611,6 +849,12 @@ class TuningSession:
             "inertia_estimate_pct": (None if self.inertia_estimate is None
                                      else round(self.inertia_estimate, 1)),
             "true_inertia_ratio_pct": None,
+            "method": self.opt.method,
+            "inertia_setting_pct": params_after["inertia_ratio_pct"],
+            "drive_time_s": round(self.converged_drive_time_s
+                                  if self.converged_drive_time_s is not None
+                                  else self.drive_time_s, 1),
+            "product": self.product or None,
             "seconds": round(seconds, 3),
             "out_dir": str(self.out),
         }
