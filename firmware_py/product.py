@@ -338,6 +338,7 @@ class ProductTuner:
         self._fast_rms = 0.0
         self._fast_hz = 0.0
         self._j_steps = 0
+        self._trq_gain = 0.0          # SpdGain x (100 + J) kept in the inertia phase
         self._prev_total = math.nan   # total inertia (100 + J) % the last window implied
         self._sum_total = 0.0         # sum and count of the implied totals (the estimate)
         self._n_total = 0
@@ -614,11 +615,42 @@ class ProductTuner:
             self._fire(Rule.SAFE_START_OK)
             self._set_level(self._p, level if level < cfg.inertia_level else cfg.inertia_level)
         self._state = Phase.INERTIA
+        self._keep_trq_gain()
         self._announce()
+
+    def _keep_trq_gain(self) -> None:
+        """Remember the real velocity-loop torque gain of the set in self._p: SpdGain x
+        (100 + J) (the drive computes Kv = 2 pi SpdGain J_motor (1 + J/100))."""
+        self._trq_gain = self._p.spd_gain1 * (100.0 + self._p.inertia_ratio_pct)
+
+    def _level_for_trq_gain(self) -> None:
+        """While the inertia setting moves, the level that keeps the real torque gain at most
+        the remembered one (a rising setting would otherwise raise the real loop gain and can
+        wake a resonance): floor of the table's inverse at G / (100 + J)."""
+        p = self._p
+        lv = self._table.level_of_spd_gain(self._trq_gain / (100.0 + p.inertia_ratio_pct))
+        level = int(lv + 1e-9)
+        top = self._cfg.inertia_level
+        lo = self._cfg.limits.stiffness_min
+        self._set_level(p, lo if level < lo else top if level > top else level)
 
     def _decide_inertia(self) -> None:
         out, cfg = self.out, self._cfg
         tf = out.torque_factor
+        far = tf == tf and (tf > cfg.inertia_step_max or tf * cfg.inertia_step_max < 1.0)
+        if out.oscillating and not far:
+            # its torques are no ramp's: no inertia update; the level two down (eq. 7). A
+            # factor beyond the step bound is no resonance but a setting far off: a sluggish
+            # loop swings slowly, and the update (torque gain kept) is what cures it.
+            self._fire(Rule.OSC_BACK_OFF)
+            lo = self._cfg.limits.stiffness_min
+            level = self._p.stiffness - 2
+            self._set_level(self._p, level if level > lo else lo)
+            self._keep_trq_gain()
+            self._j_steps += 1
+            self._prev_total = math.nan
+            self._announce()
+            return
         if tf != tf:
             self._fire(Rule.INERTIA_UNDEFINED)
             self._j_steps += 1
@@ -656,6 +688,7 @@ class ProductTuner:
         lim = cfg.limits
         j = (100.0 + p.inertia_ratio_pct) * f - 100.0
         p.inertia_ratio_pct = _clamp(lim.inertia_ratio_pct_min, j, lim.inertia_ratio_pct_max)
+        self._level_for_trq_gain()
         self._fire(Rule.INERTIA_STEP)
         if self._j_steps >= cfg.inertia_max_steps:
             self._fire(Rule.INERTIA_STEP_LIMIT)
@@ -823,7 +856,7 @@ class ProductTuner:
         self._ceiling = level if self._ceiling == 0 or level < self._ceiling else self._ceiling
         if self._state == Phase.SAFE_START or self._best_vel == math.inf:
             self._fire(Rule.SAFE_START_DROP)
-            self._p.copy_from(self._best if self._state != Phase.SAFE_START else self._p)
+            # the inertia setting measured so far stays: only the level drops
             self._set_level(self._p, cfg.safe_level if level > cfg.safe_level else 1)
             if self._state == Phase.SAFE_START:
                 self._state = Phase.INERTIA

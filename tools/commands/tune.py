@@ -47,6 +47,11 @@ def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
                    help="override one tuner configuration field (repeatable), e.g. "
                         "--tuner zcr_deadband=3.0; every field with its unit and default: "
                         "docs/tuner.md, 'Configuration'")
+    g.add_argument("--method", choices=("product", "paper"), default="product",
+                   help="tuning method: product (the product's rule set, firmware_py/product.py: "
+                        "safe start, inertia first, level search with notch and supervision "
+                        "margins, off-table position gain and feed-forward) or paper (Karakaya "
+                        "et al. as published, firmware_py/autotuner.py) (default: %(default)s)")
     g.add_argument("--poll", type=float, default=5.0,
                    help="drive time between log reads [s] (default: %(default)s)")
 
@@ -112,7 +117,8 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
         raise UserError(f"--poll must be > 0 s (got {args.poll})")
     return SessionOptions(name=name, program=program, max_windows=args.max_windows,
                           window=args.window, strategy=args.strategy, keep_best=args.keep_best,
-                          poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
+                          poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner),
+                          method=getattr(args, "method", "product"))
 
 
 def check_tuner_config(profile: DriveProfile, options: SessionOptions) -> None:

@@ -661,6 +661,11 @@ class TuningSession:
         self.product.setdefault("faults", []).append(
             {"drive_time_s": round(self.drive_time_s, 1), "statusword": exc.statusword,
              "stiffness": int(tuner.out.params.stiffness)})
+        for _ in range(300):              # the fault reaction ends in FAULT (at most ~1 s)
+            if state_name(self.link.statusword()) == "FAULT":
+                break
+            self.link.advance(0.01)
+            self.drive_time_s += 0.01
         self.link.fault_reset()
         tuner.inp.fault = True
         tuner.cycle()
