@@ -47,17 +47,20 @@ def plant_with(ratio_pct: float | None = None, resonance_hz: float | None = None
 
 def run_sim_session(plant: Plant, program: str = "constant", overrides: dict | None = None,
                     max_windows: int = 12, seed: int = 1, out_dir: str | Path | None = None,
-                    *, window: int = 1000, profile: DriveProfile | None = None) -> dict:
+                    *, window: int = 1000, profile: DriveProfile | None = None,
+                    method: str = "paper") -> dict:
     """Tune ``plant`` with the test-run ``program`` (a name of the profile: constant, variable,
     steps) in ``window``-record windows (100 ms records), at most ``max_windows`` of them.
 
+    ``method``: "paper" (the calibration grid of docs/tuner.md) or "product".
     ``overrides``: TunerConfig fields over the profile's ``[tuner]`` table; ``seed``: the axis'
     noise seed; ``out_dir``: where the session's files go (None: a temporary folder, removed
     afterwards). Returns the result record plus ``decisions`` (see the module docstring).
     """
     profile = profile or DriveProfile.default()
     options = SessionOptions(name=f"sim-{program}", program=program, max_windows=max_windows,
-                             window=window, tuner_overrides=dict(overrides or {}))
+                             window=window, tuner_overrides=dict(overrides or {}),
+                             method=method)
     with tempfile.TemporaryDirectory(prefix="servotune-sim-") as tmp:
         out = Path(out_dir) if out_dir is not None else Path(tmp) / "session"
         link = SimLink(plant, seed=seed, profile=profile)
