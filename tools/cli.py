@@ -27,6 +27,8 @@ SUBCOMMANDS = (
     "bench",
     "identify",
     "optimize",
+    "optimum",
+    "plants",
     "validate",
     "vcan_up",
 )
