@@ -65,6 +65,7 @@ class Phase(IntEnum):
     IDLE = 0
     SAFE_START = 10
     INERTIA = 20
+    INERTIA_SET = 25
     LEVEL = 30
     REFINE = 40
     VALIDATE = 50
@@ -97,6 +98,9 @@ class Rule(IntEnum):
     VALIDATE = 19
     FAULT_BACK_OFF = 20
     NONFINITE = 21
+    WINDOW_LIMIT = 22
+    ZCR_IS_NOISE = 23
+    INERTIA_SETTING_START = 24
 
 
 RULE_TEXT = {
@@ -121,6 +125,9 @@ RULE_TEXT = {
     Rule.VALIDATE: "validation window on the final set",
     Rule.FAULT_BACK_OFF: "drive fault: best set back, level capped two below the faulted one",
     Rule.NONFINITE: "window with a NaN or an infinity: not used, window repeated",
+    Rule.WINDOW_LIMIT: "window limit reached: the best set measured is validated",
+    Rule.INERTIA_SETTING_START: "trial: the start inertia setting at the same real torque gain",
+    Rule.ZCR_IS_NOISE: "ZCR above threshold even at the lowest level: it is the plant's noise",
 }
 
 
@@ -157,6 +164,7 @@ class ProductConfig:
     servo_band_hz: float = 15.0         # a dominant fast-look frequency above this is no motion
     margin_levels: int = 1              # below the highest stable level
     max_level_windows: int = 14
+    max_windows: int = 40               # the run validates its best set after this many
     pos_scale_step: float = 1.3
     pos_scale_max: float = 4.0
     vff_step_pct: float = 15.0
@@ -239,7 +247,9 @@ class ProductOut:
     window_n: int = 0
     # what the run found
     inertia_estimate_pct: float = math.nan
-    noise_vel_mm_s: float = math.nan
+    noise_vel_rel: float = math.nan  # window-to-window noise of MAE_vel, relative (repeat)
+    noise_pos_rel: float = math.nan
+    noise_vel_mm_s: float = math.nan # the same at the best set's values
     noise_pos_mm: float = math.nan
     best_score: float = math.inf
     highest_stable_level: int = 0
@@ -355,6 +365,8 @@ class ProductTuner:
         self._vff_done = not HAS_VFF
         self._pos_done = False
         self._jlow_done = False
+        self._zcr_noise = False       # the 100 ms ZCR is the plant's noise, not a swing
+        self._osc_drop_vel = math.nan # MAE_vel of the window that made the inertia phase drop
         self._error_id = ProductError.NONE
 
     # ---- the scan -------------------------------------------------------------------------
@@ -397,6 +409,7 @@ class ProductTuner:
         out.windows_evaluated = out.samples_skipped = out.samples_rejected = out.faults = 0
         out.converged = out.validated = False
         out.inertia_estimate_pct = out.noise_vel_mm_s = out.noise_pos_mm = math.nan
+        out.noise_vel_rel = out.noise_pos_rel = math.nan
         out.best_score = math.inf
         out.highest_stable_level = 0
         out.pos_scale = 1.0
@@ -506,8 +519,14 @@ class ProductTuner:
         out.peak_trq_pct = pk_t
         out.score = out.mae_vel / cfg.score_vel_mm_s + out.mae_pos / cfg.score_pos_mm
         rms = math.sqrt(se2 / n)
-        # oscillation: the fast look where the link has one, the 100 ms ZCR always
-        osc = out.zcr > cfg.zcr_threshold
+        # oscillation: the fast look where the link has one; the 100 ms ZCR unless the run has
+        # shown that its ZCR is the plant's noise (it stayed at the lowest level: zcr_is_noise);
+        # in the level search a ZCR swing counts only when MAE_vel rose beyond the noise too (a
+        # resonance woken by a higher gain raises the error; noise and bumps do not)
+        osc = out.zcr > cfg.zcr_threshold and not self._zcr_noise
+        if osc and self._state == Phase.LEVEL and self._best_vel != math.inf \
+                and not out.mae_vel > self._best_vel * (1.0 + cfg.noise_k * out.noise_vel_rel):
+            osc = False
         if self._fast_valid and self._fast_hz >= cfg.servo_band_hz \
                 and self._fast_rms > cfg.osc_rms_ratio * rms:
             osc = True
@@ -578,12 +597,19 @@ class ProductTuner:
         out.windows_evaluated += 1
         if not finite:
             self._fire(Rule.NONFINITE)
+        elif out.windows_evaluated >= self._cfg.max_windows and self._state != Phase.VALIDATE:
+            self._fire(Rule.WINDOW_LIMIT)
+            self._finish()
+            return
+        if not finite:
             return
         match self._state:
             case Phase.SAFE_START:
                 self._decide_safe_start()
             case Phase.INERTIA:
                 self._decide_inertia()
+            case Phase.INERTIA_SET:
+                self._decide_inertia_set()
             case Phase.LEVEL:
                 self._decide_level()
             case Phase.REFINE:
@@ -638,7 +664,16 @@ class ProductTuner:
         out, cfg = self.out, self._cfg
         tf = out.torque_factor
         far = tf == tf and (tf > cfg.inertia_step_max or tf * cfg.inertia_step_max < 1.0)
-        if out.oscillating and not far:
+        if out.oscillating and not far and self._p.stiffness <= self._cfg.limits.stiffness_min:
+            self._fire(Rule.ZCR_IS_NOISE)      # nothing lower to go to: not a gain's swing
+            self._zcr_noise = True
+        elif out.oscillating and not far and self._osc_drop_vel == self._osc_drop_vel \
+                and out.mae_vel > 0.9 * self._osc_drop_vel:
+            # two levels down did not calm it (neither ZCR nor MAE_vel fell): not a gain's swing
+            self._fire(Rule.ZCR_IS_NOISE)
+            self._zcr_noise = True
+        elif out.oscillating and not far:
+            self._osc_drop_vel = out.mae_vel
             # its torques are no ramp's: no inertia update; the level two down (eq. 7). A
             # factor beyond the step bound is no resonance but a setting far off: a sluggish
             # loop swings slowly, and the update (torque gain kept) is what cures it.
@@ -649,6 +684,10 @@ class ProductTuner:
             self._keep_trq_gain()
             self._j_steps += 1
             self._prev_total = math.nan
+            self._settled_once = False          # the noise figure needs one set twice
+            if self._j_steps >= cfg.inertia_max_steps:
+                self._begin_level(Rule.INERTIA_STEP_LIMIT)
+                return
             self._announce()
             return
         if tf != tf:
@@ -671,8 +710,10 @@ class ProductTuner:
             dp = abs(out.mae_pos - self._prev_pos)
             mv = 0.5 * (out.mae_vel + self._prev_vel)
             mp = 0.5 * (out.mae_pos + self._prev_pos)
-            out.noise_vel_mm_s = dv if dv > cfg.noise_floor_rel * mv else cfg.noise_floor_rel * mv
-            out.noise_pos_mm = dp if dp > cfg.noise_floor_rel * mp else cfg.noise_floor_rel * mp
+            rv = dv / mv if mv > 0.0 else 0.0
+            rp = dp / mp if mp > 0.0 else 0.0
+            out.noise_vel_rel = rv if rv > cfg.noise_floor_rel else cfg.noise_floor_rel
+            out.noise_pos_rel = rp if rp > cfg.noise_floor_rel else cfg.noise_floor_rel
             self._fire(Rule.NOISE_REPEAT)
             self._remember_best()
             self._begin_level(Rule.NOISE_REPEAT)
@@ -692,8 +733,7 @@ class ProductTuner:
         self._fire(Rule.INERTIA_STEP)
         if self._j_steps >= cfg.inertia_max_steps:
             self._fire(Rule.INERTIA_STEP_LIMIT)
-            out.noise_vel_mm_s = cfg.noise_floor_rel * out.mae_vel
-            out.noise_pos_mm = cfg.noise_floor_rel * out.mae_pos
+            out.noise_vel_rel = out.noise_pos_rel = 2.0 * cfg.noise_floor_rel   # not measured
             self._state = Phase.LEVEL
             self._best_vel = math.inf      # the next window (new inertia) is the reference
             self._level_windows = 0
@@ -706,18 +746,55 @@ class ProductTuner:
         self._best_vel = out.mae_vel
         self._best_pos = out.mae_pos
         out.best_score = out.score
+        out.noise_vel_mm_s = out.noise_vel_rel * out.mae_vel
+        out.noise_pos_mm = out.noise_pos_rel * out.mae_pos
         if self._p.stiffness > out.highest_stable_level:
             out.highest_stable_level = self._p.stiffness
 
     def _begin_level(self, why: Rule) -> None:
         if why == Rule.INERTIA_STEP_LIMIT:
             self._fire(why)
-            self.out.noise_vel_mm_s = self._cfg.noise_floor_rel * self.out.mae_vel
-            self.out.noise_pos_mm = self._cfg.noise_floor_rel * self.out.mae_pos
+            self.out.noise_vel_rel = self.out.noise_pos_rel = 2.0 * self._cfg.noise_floor_rel
             self._remember_best()
+        # The setting used for gain scaling is chosen by measurement: on two-mass loads the
+        # motor alone carries the loop above the anti-resonance, so a setting below the
+        # estimate (with a higher level at the same real torque gain) can be better.
+        start_j = self._initial.inertia_ratio_pct
+        j = self._best.inertia_ratio_pct
+        if abs((100.0 + start_j) / (100.0 + j) - 1.0) > 0.2:
+            p = self._p
+            p.copy_from(self._best)
+            g = p.spd_gain1 * (100.0 + j)
+            p.inertia_ratio_pct = start_j
+            self._level_at_gain(p, g, self._cfg.limits.stiffness_max)
+            self._state = Phase.INERTIA_SET
+            self._trial_kind = Rule.INERTIA_SETTING_START
+            self._fire(Rule.INERTIA_SETTING_START)
+            self._announce()
+            return
         self._state = Phase.LEVEL
         self._level_windows = 0
         self._level_up(self._best.stiffness)
+
+    def _decide_inertia_set(self) -> None:
+        out = self.out
+        if (not out.oscillating) and (not self._near_supervision()) and self._better():
+            self._fire(Rule.TRIAL_KEPT)
+            self._remember_best()
+        else:
+            self._fire(Rule.TRIAL_REJECTED)
+        self._state = Phase.LEVEL
+        self._level_windows = 0
+        self._level_up(self._best.stiffness)
+
+    def _level_at_gain(self, p: TunerParams, g: float, top: int) -> None:
+        """The level whose table velocity gain x (100 + J) is at most ``g`` (floor), <= top."""
+        lv = self._table.level_of_spd_gain(g / (100.0 + p.inertia_ratio_pct))
+        level = int(lv + 1e-9)
+        lo = self._cfg.limits.stiffness_min
+        if self._ceiling and top >= self._ceiling:
+            top = self._ceiling - 1
+        self._set_level(p, lo if level < lo else top if level > top else level)
 
     def _level_up(self, level: int) -> None:
         """The best set one level above ``level`` (the last level measured)."""
@@ -738,15 +815,16 @@ class ProductTuner:
     def _worse(self) -> bool:
         """Either error above the best beyond noise_k x its noise figure."""
         out, cfg = self.out, self._cfg
-        return (out.mae_vel > self._best_vel + cfg.noise_k * out.noise_vel_mm_s
-                or out.mae_pos > self._best_pos + cfg.noise_k * out.noise_pos_mm)
+        return (out.mae_vel > self._best_vel * (1.0 + cfg.noise_k * out.noise_vel_rel)
+                or out.mae_pos > self._best_pos * (1.0 + cfg.noise_k * out.noise_pos_rel))
 
     def _better(self) -> bool:
         """The score below the best by more than the noise, and neither error worse."""
         out, cfg = self.out, self._cfg
         if self._best_vel == math.inf:
             return True
-        s_noise = out.noise_vel_mm_s / cfg.score_vel_mm_s + out.noise_pos_mm / cfg.score_pos_mm
+        s_noise = (out.noise_vel_rel * self._best_vel / cfg.score_vel_mm_s
+                   + out.noise_pos_rel * self._best_pos / cfg.score_pos_mm)
         return out.score < out.best_score - s_noise and not self._worse()
 
     def _decide_level(self) -> None:

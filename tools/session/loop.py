@@ -741,10 +741,14 @@ class TuningSession:
         noise in either error (and no start-set fault) -> the snapshot goes back."""
         out = tuner.out
         k = tuner.config.noise_k
-        nv = out.noise_vel_mm_s if out.noise_vel_mm_s == out.noise_vel_mm_s else 0.0
-        npos = out.noise_pos_mm if out.noise_pos_mm == out.noise_pos_mm else 0.0
+        rv = out.noise_vel_rel if out.noise_vel_rel == out.noise_vel_rel else 0.0
+        rp = out.noise_pos_rel if out.noise_pos_rel == out.noise_pos_rel else 0.0
+        nv = rv * self.before["mae_vel"] if self.before else 0.0
+        npos = rp * self.before["mae_pos"] if self.before else 0.0
         self.product.update({
-            "noise": {"method": "repeated windows (the settled inertia set measured twice)",
+            "noise": {"method": "repeated windows (the settled inertia set measured twice), "
+                                "relative, at least 3 %",
+                      "mae_vel_rel": round(rv, 4), "mae_pos_rel": round(rp, 4),
                       "mae_vel_mm_s": round(nv, 4), "mae_pos_mm": round(npos, 4),
                       "worse_means": f"above the reference by more than {k:g} x the noise"},
             "samples_skipped": int(out.samples_skipped),
