@@ -101,6 +101,7 @@ class Rule(IntEnum):
     WINDOW_LIMIT = 22
     ZCR_IS_NOISE = 23
     INERTIA_SETTING_START = 24
+    INERTIA_CAP = 25
 
 
 RULE_TEXT = {
@@ -127,6 +128,7 @@ RULE_TEXT = {
     Rule.NONFINITE: "window with a NaN or an infinity: not used, window repeated",
     Rule.WINDOW_LIMIT: "window limit reached: the best set measured is validated",
     Rule.INERTIA_SETTING_START: "trial: the start inertia setting at the same real torque gain",
+    Rule.INERTIA_CAP: "inertia setting capped where the lowest level keeps the torque gain",
     Rule.ZCR_IS_NOISE: "ZCR above threshold even at the lowest level: it is the plant's noise",
 }
 
@@ -728,6 +730,17 @@ class ProductTuner:
         self._j_steps += 1
         lim = cfg.limits
         j = (100.0 + p.inertia_ratio_pct) * f - 100.0
+        # the setting rises only as far as the lowest level still keeps the real torque gain
+        # (below it the gain would rise with the setting): beyond, only the estimate moves
+        j_cap = self._trq_gain / self._table.value(SPD_GAIN, float(lim.stiffness_min)) - 100.0
+        if j > j_cap:
+            j = j_cap if j_cap > p.inertia_ratio_pct else p.inertia_ratio_pct
+            self._fire(Rule.INERTIA_CAP)
+            if j == p.inertia_ratio_pct:        # capped already: the same set once more
+                self._settled_once = True
+                self._prev_vel = out.mae_vel
+                self._prev_pos = out.mae_pos
+                return
         p.inertia_ratio_pct = _clamp(lim.inertia_ratio_pct_min, j, lim.inertia_ratio_pct_max)
         self._level_for_trq_gain()
         self._fire(Rule.INERTIA_STEP)
