@@ -15,6 +15,7 @@ PARAM_FIELDS = (
     "inertia_ratio_pct", "pos_gain1", "spd_gain1", "spd_int1", "trq_filt1",
     "pos_gain2", "spd_gain2", "spd_int2", "trq_filt2", "pos_cmd_filter", "stiffness",
     "notch1_hz", "notch1_width", "notch1_depth", "notch2_hz", "notch2_width", "notch2_depth",
+    "vel_ff_pct",
 )
 
 #: a notch frequency at or above this is "off" (the emulated drive's convention, after MINAS)
@@ -39,6 +40,7 @@ class TunerParams:
     | notch1_width       | -    | notch 1 -3 dB bandwidth / centre frequency (1/Q)  |
     | notch1_depth       | %    | notch 1 gain at the centre (0 full, 100 = none)   |
     | notch2_hz .. notch2_depth | as above | notch 2                            |
+    | vel_ff_pct         | %    | velocity feed-forward gain (0x3110 where mapped)  |
 
     The paper's tuner carries the notch fields unchanged (snapshot, rollback); a rule set
     that suppresses a resonance sets them.
@@ -61,6 +63,7 @@ class TunerParams:
     notch2_hz: float = NOTCH_OFF_HZ
     notch2_width: float = 1.0
     notch2_depth: float = 0.0
+    vel_ff_pct: float = 30.0     # the emulated drive's factory value; a session reads the drive's
 
     def copy_from(self, other: "TunerParams") -> None:
         """Copy every field of ``other`` into self (allocates nothing; cycle-safe)."""
@@ -81,6 +84,7 @@ class TunerParams:
         self.notch2_hz = other.notch2_hz
         self.notch2_width = other.notch2_width
         self.notch2_depth = other.notch2_depth
+        self.vel_ff_pct = other.vel_ff_pct
 
     def equals(self, other: "TunerParams") -> bool:
         """Field-by-field equality without building tuples (cycle-safe)."""
@@ -102,6 +106,7 @@ class TunerParams:
             and self.notch2_hz == other.notch2_hz
             and self.notch2_width == other.notch2_width
             and self.notch2_depth == other.notch2_depth
+            and self.vel_ff_pct == other.vel_ff_pct
         )
 
     def copy(self) -> "TunerParams":

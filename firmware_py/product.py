@@ -55,10 +55,9 @@ from firmware_py.params import PARAM_FIELDS, ParamLimits, TunerParams
 from firmware_py.tables import POS_GAIN, SPD_GAIN, SPD_INT, TRQ_FILT, StiffnessTable
 
 __all__ = ["ProductConfig", "ProductTuner", "ProductIn", "ProductOut", "Phase", "Rule",
-           "ProductError", "stroke_metrics", "HAS_NOTCH", "HAS_VFF"]
+           "ProductError", "stroke_metrics", "HAS_NOTCH"]
 
 HAS_NOTCH = "notch1_hz" in PARAM_FIELDS      # the drive family's parameter set has notches
-HAS_VFF = "vel_ff_pct" in PARAM_FIELDS       # ... and a velocity feed-forward parameter
 
 
 class Phase(IntEnum):
@@ -176,8 +175,15 @@ class ProductConfig:
     overspeed_mm_s: float = math.inf        # the drive's over-speed limit [mm/s]
     torque_limit_pct: float = math.inf      # the drive's torque limit [% rated]
     supervision_frac: float = 0.6           # peaks above this fraction of a limit: back off
+    violent_ratio: float = 5.0              # fast-look RMS above this x the best MAE_vel ...
+    violent_mm_s: float = 20.0              # ... + this [mm/s]: the window closes at once
     apply_timeout_s: float = 30.0
     max_faults: int = 3
+    notch_width: float = 0.5                # -3 dB bandwidth / centre of a placed notch (Q = 2)
+    notch_min_hz: float = 50.0              # the drive's notch range [Hz]
+    notch_max_hz: float = 4999.0
+    vff_available: bool = False             # the drive profile maps vel_ff_pct
+    notch_available: bool = HAS_NOTCH       # the drive profile maps notch 1
     limits: ParamLimits = field(default_factory=ParamLimits)
 
     def __post_init__(self) -> None:
@@ -364,10 +370,12 @@ class ProductTuner:
         self._notch_tried = False
         self._ceiling = 0             # lowest level known unstable (0 = none)
         self._trial_kind = Rule.NONE
-        self._vff_done = not HAS_VFF
+        self._vff_done = not self._cfg.vff_available
         self._pos_done = False
         self._jlow_done = False
         self._zcr_noise = False       # the 100 ms ZCR is the plant's noise, not a swing
+        self._fast_osc = False        # the fast look saw a servo-band swing in this window
+        self._force_osc = False       # ... so violent that the window closed at once
         self._osc_drop_vel = math.nan # MAE_vel of the window that made the inertia phase drop
         self._error_id = ProductError.NONE
 
@@ -451,6 +459,12 @@ class ProductTuner:
             self._fast_valid = True
             self._fast_rms = inp.fast_vel_err_rms
             self._fast_hz = inp.fast_dominant_hz
+            # a violent swing is not sat out to the stroke's end: the window closes now
+            if self._best_vel != math.inf and self._n >= 3 \
+                    and self._fast_rms > cfg.violent_ratio * self._best_vel + cfg.violent_mm_s:
+                self._force_osc = True
+                self._close_window()
+                return
         n = self._n
         if n >= cfg.capacity:          # a stroke longer than the buffer: close it here
             self._close_window()
@@ -523,14 +537,18 @@ class ProductTuner:
         rms = math.sqrt(se2 / n)
         # oscillation: the fast look where the link has one; the 100 ms ZCR unless the run has
         # shown that its ZCR is the plant's noise (it stayed at the lowest level: zcr_is_noise);
-        # in the level search a ZCR swing counts only when MAE_vel rose beyond the noise too (a
+        # against a best set (level search, trials) a ZCR swing counts only when MAE_vel rose
+        # beyond the noise too (a
         # resonance woken by a higher gain raises the error; noise and bumps do not)
         osc = out.zcr > cfg.zcr_threshold and not self._zcr_noise
-        if osc and self._state == Phase.LEVEL and self._best_vel != math.inf \
+        self._fast_osc = (self._fast_valid and self._fast_hz >= cfg.servo_band_hz
+                          and self._fast_rms > cfg.osc_rms_ratio * rms) or self._force_osc
+        self._force_osc = False
+        if osc and self._state in (Phase.LEVEL, Phase.INERTIA_SET, Phase.REFINE) \
+                and self._best_vel != math.inf \
                 and not out.mae_vel > self._best_vel * (1.0 + cfg.noise_k * out.noise_vel_rel):
             osc = False
-        if self._fast_valid and self._fast_hz >= cfg.servo_band_hz \
-                and self._fast_rms > cfg.osc_rms_ratio * rms:
+        if self._fast_osc:
             osc = True
         out.oscillating = osc
         if osc and tf == tf and self._state != Phase.SAFE_START:
@@ -844,8 +862,8 @@ class ProductTuner:
         out, cfg = self.out, self._cfg
         level = self._p.stiffness
         if out.oscillating or self._near_supervision():
-            if out.oscillating and HAS_NOTCH and not self._notch_tried \
-                    and self._fast_valid and self._fast_hz >= cfg.servo_band_hz:
+            if out.oscillating and cfg.notch_available and not self._notch_tried \
+                    and self._fast_osc:
                 self._notch_tried = True
                 self._set_notch(self._p, self._fast_hz)
                 self._fire(Rule.NOTCH_SET)
@@ -897,8 +915,8 @@ class ProductTuner:
             p.pos_gain1 = _clamp(lim.pos_gain_min, p.pos_gain1 * s, lim.pos_gain_max)
             p.pos_gain2 = _clamp(lim.pos_gain_min, p.pos_gain2 * s, lim.pos_gain_max)
             self._trial_kind = Rule.POS_GAIN_UP
-        elif not self._vff_done and self._vff(p) + cfg.vff_step_pct <= cfg.vff_max_pct:
-            self._set_vff(p, self._vff(p) + cfg.vff_step_pct)
+        elif not self._vff_done and p.vel_ff_pct + cfg.vff_step_pct <= cfg.vff_max_pct:
+            p.vel_ff_pct = p.vel_ff_pct + cfg.vff_step_pct
             self._trial_kind = Rule.VFF_UP
         elif not self._jlow_done:
             self._jlow_done = True
@@ -991,17 +1009,13 @@ class ProductTuner:
         p.spd_int2 = _clamp(lim.spd_int_min, 1.5 * p.spd_int1, lim.spd_int_max)
         p.trq_filt2 = p.trq_filt1
 
-    @staticmethod
-    def _set_notch(p: TunerParams, hz: float) -> None:
-        setattr(p, "notch1_hz", hz)
-
-    @staticmethod
-    def _vff(p: TunerParams) -> float:
-        return getattr(p, "vel_ff_pct", 0.0)
-
-    @staticmethod
-    def _set_vff(p: TunerParams, pct: float) -> None:
-        setattr(p, "vel_ff_pct", pct)
+    def _set_notch(self, p: TunerParams, hz: float) -> None:
+        """Notch 1 at the measured frequency: full depth, width notch_width (-3 dB band /
+        centre), the frequency clamped to the drive's notch range."""
+        cfg = self._cfg
+        p.notch1_hz = _clamp(cfg.notch_min_hz, hz, cfg.notch_max_hz)
+        p.notch1_width = cfg.notch_width
+        p.notch1_depth = 0.0
 
     def _announce(self) -> None:
         """Hand the set in self._p to the caller (update_ready for one cycle)."""

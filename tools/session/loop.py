@@ -46,7 +46,7 @@ from tools.logs.atomic import atomic_write_json, atomic_write_text
 from tools.links.base import ApplyError, DriveLink, DriveLost, LinkError, LogOverrun
 from tools.links.base import FAULT_STATES, state_name
 from tools.logs.table import COLUMNS, records_to_columns
-from tools.profiles.profile import LOGICAL_PARAMS, DriveProfile
+from tools.profiles.profile import LOGICAL_PARAMS, OPTIONAL_PARAMS, DriveProfile
 
 
 GUARD_MARGIN_MM_S = 0.5  # a window must be worse by this much too before the guard fires
@@ -154,6 +154,7 @@ def product_config(profile: DriveProfile, options: SessionOptions) -> ProductCon
         kw["min_cmd_trq_pct"] = float(t["min_cmd_trq_pct"])
     if "torque_factor_lag_samples" in t:
         kw["lag_samples"] = int(t["torque_factor_lag_samples"])
+    kw["vff_available"] = "vel_ff_pct" in profile.params
     try:
         return ProductConfig(**kw)
     except (TypeError, ValueError) as exc:
@@ -240,6 +241,11 @@ class TuningSession:
                                f"(known: {', '.join(METHODS)})")
         self.config = tuner_config(profile, options)
         self.product_config = product_config(profile, options)
+        # the parameters the session snapshots, writes and restores: the product method also
+        # those optional ones the profile maps (velocity feed-forward), the paper's leaves them
+        self.session_params = LOGICAL_PARAMS + (
+            tuple(n for n in OPTIONAL_PARAMS if n in profile.params)
+            if options.method == "product" else ())
         self.drive_time_s = 0.0                    # drive time of the session [s]
         self.converged_drive_time_s: float | None = None
         self.product: dict = {}                    # what the product method found
@@ -272,7 +278,7 @@ class TuningSession:
     # -- parameters ----------------------------------------------------------------------------
     def _eng(self, raw: dict[str, int]) -> dict[str, float]:
         out = {}
-        for name in LOGICAL_PARAMS:
+        for name in self.session_params:
             pm = self.profile.params[name]
             v = pm.to_eng(raw[name])
             out[name] = int(v) if name == "stiffness" else round(v, 6)
@@ -280,7 +286,7 @@ class TuningSession:
 
     def _raw_from_tuner(self, p: TunerParams) -> dict[str, int]:
         return {name: self.profile.params[name].to_raw(float(getattr(p, name)))
-                for name in LOGICAL_PARAMS}
+                for name in self.session_params}
 
     def _apply(self, raw: dict[str, int]) -> None:
         self._counter = self.link.apply_raw(raw)
@@ -429,7 +435,7 @@ class TuningSession:
         """Snapshot the drive's set (params_before.json), open the files, make the tuner."""
         self.out.mkdir(parents=True, exist_ok=True)
         link = self.link
-        start_raw = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        start_raw = {name: link.read_raw(self.profile.params[name]) for name in self.session_params}
         atomic_write_json(self.out / "params_before.json", {
             "drive": link.description, "profile": self.profile.path,
             "engineering": self._eng(start_raw), "raw": start_raw})
@@ -552,7 +558,7 @@ class TuningSession:
         entry["params_next"] = self._eng(new_raw)
         entry["changed"] = {
             k: [self._eng(self.current_raw)[k], self._eng(new_raw)[k]]
-            for k in LOGICAL_PARAMS if new_raw[k] != self.current_raw[k]}
+            for k in self.session_params if new_raw[k] != self.current_raw[k]}
         try:
             self._apply(new_raw)
         except ApplyError as exc:
@@ -733,7 +739,10 @@ class TuningSession:
         self.progress(f"window {entry['window']:>2} {entry['phase']:<10} MAE_vel "
                       f"{out.mae_vel:6.2f} mm/s  MAE_pos {out.mae_pos:6.2f} mm  R "
                       f"{entry['params']['stiffness']}  inertia "
-                      f"{entry['params']['inertia_ratio_pct']:.0f} %  {entry['rule']}")
+                      f"{entry['params']['inertia_ratio_pct']:.0f} %  {entry['rule']}"
+                      + ("" if entry["fast_look"] is None else
+                         f"  fast {entry['fast_look']['vel_err_rms_mm_s']:.1f} mm/s at "
+                         f"{entry['fast_look']['dominant_hz']:.0f} Hz"))
         self._write_entry(entry)
 
     def _product_validate(self, tuner: ProductTuner) -> None:
@@ -794,7 +803,7 @@ class TuningSession:
         finally:
             link.disable()      # whatever the restore did, the axis stops
         # What the drive holds now, read back from it (not what we think we wrote).
-        held = {name: link.read_raw(self.profile.params[name]) for name in LOGICAL_PARAMS}
+        held = {name: link.read_raw(self.profile.params[name]) for name in self.session_params}
         self.current_raw = dict(held)
         statusword = link.statusword()
         atomic_write_json(self.out / "params_after.json", {
