@@ -164,11 +164,12 @@ class ProductConfig:
     osc_rms_ratio: float = 2.0          # fast-look RMS above this x the 100 ms RMS: oscillation
     servo_band_hz: float = 15.0         # a dominant fast-look frequency above this is no motion
     margin_levels: int = 1              # below the highest stable level
+    level_step: int = 2                 # levels per step of the search (Fuji: "about 2 points")
     max_level_windows: int = 14
     max_windows: int = 40               # the run validates its best set after this many
-    pos_scale_step: float = 1.3
+    pos_scale_step: float = 1.5
     pos_scale_max: float = 4.0
-    vff_step_pct: float = 15.0
+    vff_step_pct: float = 20.0
     vff_max_pct: float = 90.0
     inertia_lower_factor: float = 0.7
     following_window_mm: float = math.inf   # the drive's 0x6065 [mm]; inf = not known
@@ -838,7 +839,8 @@ class ProductTuner:
             self._begin_refine()
             return
         self._p.copy_from(self._best)
-        self._set_level(self._p, level + 1)
+        up = level + cfg.level_step
+        self._set_level(self._p, up if up < top else top)
         self._fire(Rule.LEVEL_UP)
         self._level_windows += 1
         self._announce()
@@ -909,15 +911,16 @@ class ProductTuner:
             self._trial_kind = Rule.NONE
             self._announce()
             return
-        if not self._pos_done and self.out.pos_scale * cfg.pos_scale_step <= cfg.pos_scale_max:
+        # feed-forward first: the steady lag v (1 - vff) / Kp falls without touching the loop
+        if not self._vff_done and p.vel_ff_pct + cfg.vff_step_pct <= cfg.vff_max_pct:
+            p.vel_ff_pct = p.vel_ff_pct + cfg.vff_step_pct
+            self._trial_kind = Rule.VFF_UP
+        elif not self._pos_done and self.out.pos_scale * cfg.pos_scale_step <= cfg.pos_scale_max:
             s = cfg.pos_scale_step
             lim = cfg.limits
             p.pos_gain1 = _clamp(lim.pos_gain_min, p.pos_gain1 * s, lim.pos_gain_max)
             p.pos_gain2 = _clamp(lim.pos_gain_min, p.pos_gain2 * s, lim.pos_gain_max)
             self._trial_kind = Rule.POS_GAIN_UP
-        elif not self._vff_done and p.vel_ff_pct + cfg.vff_step_pct <= cfg.vff_max_pct:
-            p.vel_ff_pct = p.vel_ff_pct + cfg.vff_step_pct
-            self._trial_kind = Rule.VFF_UP
         elif not self._jlow_done:
             self._jlow_done = True
             p.inertia_ratio_pct = p.inertia_ratio_pct * cfg.inertia_lower_factor

@@ -175,7 +175,7 @@ def test_level_search_climbs_while_better_then_refines_and_validates(make):
 
 
 def test_oscillation_in_the_level_search_backs_off_with_the_margin(make):
-    fb = make(margin_levels=1)
+    fb = make(margin_levels=1, level_step=1)
     feed(fb, stroke())
     feed(fb, stroke())
     feed(fb, stroke(pos_err=5.0))              # -> level up to 7
