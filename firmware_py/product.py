@@ -157,7 +157,7 @@ class ProductConfig:
     min_cmd_trq_pct: float = 1.0        # a ramp sample needs |CmdTrq| >= this [% rated]
     score_vel_mm_s: float = 5.0         # eq. 8 thresholds as the scales of the score
     score_pos_mm: float = 2.0
-    noise_floor_rel: float = 0.03       # the noise figure is at least 3 % of the metric
+    noise_floor_rel: float = 0.05       # the noise figure is at least 5 % of the metric
     noise_k: float = 2.0                # "worse" = beyond noise_k x the noise figure
     zcr_deadband_mm_s: float = 3.0      # the 100 ms ZCR's hysteresis (the drive's velocity noise)
     zcr_threshold: float = 0.10         # eq. 7
@@ -851,14 +851,15 @@ class ProductTuner:
         return (out.mae_vel > self._best_vel * (1.0 + cfg.noise_k * out.noise_vel_rel)
                 or out.mae_pos > self._best_pos * (1.0 + cfg.noise_k * out.noise_pos_rel))
 
-    def _better(self) -> bool:
-        """The score below the best by more than the noise, and neither error worse."""
+    def _better(self, both: bool = True) -> bool:
+        """The score below the best by more than the noise, and (``both``) neither error worse
+        beyond its noise."""
         out, cfg = self.out, self._cfg
         if self._best_vel == math.inf:
             return True
         s_noise = (out.noise_vel_rel * self._best_vel / cfg.score_vel_mm_s
                    + out.noise_pos_rel * self._best_pos / cfg.score_pos_mm)
-        return out.score < out.best_score - s_noise and not self._worse()
+        return out.score < out.best_score - s_noise and not (both and self._worse())
 
     def _decide_level(self) -> None:
         out, cfg = self.out, self._cfg
@@ -879,7 +880,7 @@ class ProductTuner:
                 self._best_vel = math.inf       # to be measured again in REFINE
             self._begin_refine()
             return
-        if self._better():
+        if self._better(both=False):       # the level search scores the sum of both errors
             self._remember_best()
             self._no_gain = 0
         else:

@@ -141,10 +141,10 @@ def test_settled_inertia_is_measured_twice_for_the_noise_figure(make):
     feed(fb, stroke(tf=1.0, pos_err=5.5, sign=-1.0))
     second = stroke_metrics(*fb.window(), fb.config)["mae_pos"]
     assert fb.out.rule_counts[Rule.NOISE_REPEAT] == 1
-    # the difference of the two windows relative to their mean, at least the 3 % floor
-    expected = max(abs(second - first) / (0.5 * (first + second)), 0.03)
+    # the difference of the two windows relative to their mean, at least the 5 % floor
+    expected = max(abs(second - first) / (0.5 * (first + second)), 0.05)
     assert second > first and fb.out.noise_pos_rel == pytest.approx(expected, rel=1e-9)
-    assert fb.out.noise_vel_rel == pytest.approx(0.03)    # equal MAE_vel: the floor
+    assert fb.out.noise_vel_rel == pytest.approx(0.05)    # equal MAE_vel: the floor
     assert fb.out.phase == Phase.LEVEL and fb.out.rule == Rule.LEVEL_UP
 
 

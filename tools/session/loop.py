@@ -749,14 +749,14 @@ class TuningSession:
         """The block's validation window against the start set's window: worse beyond the
         noise in either error (and no start-set fault) -> the snapshot goes back."""
         out = tuner.out
-        k = tuner.config.noise_k
+        k = 1.0    # the final set against the start set: worse beyond one noise figure
         rv = out.noise_vel_rel if out.noise_vel_rel == out.noise_vel_rel else 0.0
         rp = out.noise_pos_rel if out.noise_pos_rel == out.noise_pos_rel else 0.0
         nv = rv * self.before["mae_vel"] if self.before else 0.0
         npos = rp * self.before["mae_pos"] if self.before else 0.0
         self.product.update({
             "noise": {"method": "repeated windows (the settled inertia set measured twice), "
-                                "relative, at least 3 %",
+                                "relative, at least 5 %",
                       "mae_vel_rel": round(rv, 4), "mae_pos_rel": round(rp, 4),
                       "mae_vel_mm_s": round(nv, 4), "mae_pos_mm": round(npos, 4),
                       "worse_means": f"above the reference by more than {k:g} x the noise"},
