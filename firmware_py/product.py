@@ -970,7 +970,8 @@ class ProductTuner:
         if self._state == Phase.SAFE_START or self._best_vel == math.inf:
             self._fire(Rule.SAFE_START_DROP)
             # the inertia setting measured so far stays: only the level drops
-            self._set_level(self._p, cfg.safe_level if level > cfg.safe_level else 1)
+            # a trip says nothing but "too much": begin at the bottom of the table
+            self._set_level(self._p, cfg.limits.stiffness_min)
             if self._state == Phase.SAFE_START:
                 self._state = Phase.INERTIA
             self._best.copy_from(self._p)

@@ -91,14 +91,14 @@ def test_start_near_the_following_error_window_drops_to_the_safe_level(make):
     assert fb.out.rule == Rule.SAFE_START_DROP and fb.out.params.stiffness == 2
 
 
-def test_fault_during_safe_start_drops_to_the_safe_level(make):
+def test_fault_during_safe_start_drops_to_the_lowest_level(make):
     fb = make(safe_level=2)
     feed(fb, stroke()[:10])
     fb.inp.fault = True
     fb.cycle()
     fb.inp.fault = False
-    assert fb.out.rule == Rule.FAULT_BACK_OFF or fb.out.rule == Rule.SAFE_START_DROP
-    assert fb.out.update_ready and fb.out.params.stiffness == 2
+    assert fb.out.rule == Rule.SAFE_START_DROP
+    assert fb.out.update_ready and fb.out.params.stiffness == 1    # a trip: the lowest level
     assert fb.out.faults == 1
 
 
