@@ -25,7 +25,9 @@ from tools.profiles.profile import DriveProfile
 from tools.session.loop import SessionOptions, TuningSession
 from tools.session.runner import run_canopen_session
 
-OPTIONS = dict(name="twin", program="constant", window=300, max_windows=5)
+# the paper's loop (its windows and guard are what the twins compare; the product's session runs
+# the same link calls, tests/tools/test_product_session.py)
+OPTIONS = dict(name="twin", program="constant", window=300, max_windows=5, method="paper")
 
 
 def _bus_session(out, overspeed_mm_s: float | None = None, **options) -> dict:

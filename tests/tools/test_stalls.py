@@ -79,7 +79,8 @@ def test_modbus_session_on_a_drive_whose_clock_stands_still_ends_on_a_stall(tmp_
         assert rig.raw() == rig.start_raw
         assert rig.drive.state is not State.OPERATION_ENABLED
         after = json.loads((tmp_path / "params_after.json").read_text())
-        assert after["raw"] == rig.start_raw and after["status"] == "stalled"
+        held = {k: after["raw"][k] for k in rig.start_raw}    # (+ vel_ff_pct, product method)
+        assert held == rig.start_raw and after["status"] == "stalled"
     finally:
         link.close()
         rig.close()

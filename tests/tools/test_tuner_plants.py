@@ -14,7 +14,13 @@ from firmware_py.params import TunerParams
 from tools.emulated.evaluate import plant_with, run_sim_session, worst_mae_vel
 from tools.profiles.profile import DriveProfile
 
-OVERRIDES = DriveProfile.default().tuner
+# The paper's method with the calibration flags the emulated drive's profile carried until
+# issue 13 (now --tuner fields only; the profile's [tuner] holds the drive's facts)
+CALIBRATION_FLAGS = dict(mae_pos_threshold=1000.0, inertia_settle_tol=0.05, inertia_first=True,
+                         osc_inertia_update=False, severe_mae_vel_mm_s=50.0,
+                         inertia_keeps_torque_gain=True, torque_gain_level_slack=0.5,
+                         osc_level_ceiling=True)
+OVERRIDES = {**DriveProfile.default().tuner, **CALIBRATION_FLAGS}
 
 # (true inertia ratio %, resonance Hz, test-run program, how the session ends)
 PLANTS = [(90, 175, "constant", "converged"), (90, 175, "variable", "converged"),
@@ -27,7 +33,8 @@ PLANTS = [(90, 175, "constant", "converged"), (90, 175, "variable", "converged")
 @pytest.mark.parametrize("ratio, resonance, program, status", PLANTS)
 def test_session_improves_never_worsens_and_estimates_inertia_within_15_percent(
         ratio, resonance, program, status):
-    res = run_sim_session(plant_with(ratio, resonance), program, OVERRIDES, max_windows=12)
+    res = run_sim_session(plant_with(ratio, resonance), program, OVERRIDES, max_windows=12,
+                          method="paper")
     assert res["status"] == status, res["error"]
     factory = res["decisions"][0]
     assert factory["param_set"] == 0           # the first window ran on the factory set
@@ -51,3 +58,9 @@ def test_session_improves_never_worsens_and_estimates_inertia_within_15_percent(
 def test_emulated_drive_overrides_are_valid_tuner_config_fields():
     cfg = TunerConfig(**OVERRIDES)
     assert cfg.inertia_settle_tol > 0.0 and cfg.inertia_first and cfg.osc_level_ceiling
+
+
+def test_the_profile_holds_facts_of_the_drive_and_no_calibration_flags():
+    tuner = DriveProfile.default().tuner
+    assert not set(tuner) & set(CALIBRATION_FLAGS)
+    TunerConfig(**tuner)
