@@ -101,6 +101,7 @@ class Rule(IntEnum):
     ZCR_IS_NOISE = 23
     INERTIA_SETTING_START = 24
     INERTIA_CAP = 25
+    NOTCH_REMOVED = 26
 
 
 RULE_TEXT = {
@@ -128,6 +129,7 @@ RULE_TEXT = {
     Rule.WINDOW_LIMIT: "window limit reached: the best set measured is validated",
     Rule.INERTIA_SETTING_START: "trial: the start inertia setting at the same real torque gain",
     Rule.INERTIA_CAP: "inertia setting capped where the lowest level keeps the torque gain",
+    Rule.NOTCH_REMOVED: "a trip with a notch placed: the notch is taken off and not retried",
     Rule.ZCR_IS_NOISE: "ZCR above threshold even at the lowest level: it is the plant's noise",
 }
 
@@ -177,7 +179,8 @@ class ProductConfig:
     torque_limit_pct: float = math.inf      # the drive's torque limit [% rated]
     supervision_frac: float = 0.6           # peaks above this fraction of a limit: back off
     violent_ratio: float = 5.0              # fast-look RMS above this x the best MAE_vel ...
-    violent_mm_s: float = 20.0              # ... + this [mm/s]: the window closes at once
+    violent_mm_s: float = 20.0              # ... + this [mm/s], or two 100 ms samples beyond twice
+                                            # the best window's peak error + this: closed at once
     apply_timeout_s: float = 30.0
     max_faults: int = 3
     notch_width: float = 0.5                # -3 dB bandwidth / centre of a placed notch (Q = 2)
@@ -369,6 +372,7 @@ class ProductTuner:
         self._no_gain = 0
         self._level_windows = 0
         self._notch_tried = False
+        self._notch_unverified = False   # the notched best set has not been measured yet
         self._ceiling = 0             # lowest level known unstable (0 = none)
         self._trial_kind = Rule.NONE
         self._vff_done = not self._cfg.vff_available
@@ -377,6 +381,9 @@ class ProductTuner:
         self._zcr_noise = False       # the 100 ms ZCR is the plant's noise, not a swing
         self._fast_osc = False        # the fast look saw a servo-band swing in this window
         self._force_osc = False       # ... so violent that the window closed at once
+        self._violent = 0             # samples in a row beyond the violent limit
+        self._violent_lim = math.inf  # [mm/s] 2 x the best window's peak |velocity error| + 20
+        self._last_peak_e = 0.0       # [mm/s] the last window's peak |velocity error|
         self._osc_drop_vel = math.nan # MAE_vel of the window that made the inertia phase drop
         self._error_id = ProductError.NONE
 
@@ -478,6 +485,17 @@ class ProductTuner:
         b[4][n] = ct
         b[5][n] = at
         self._n = n + 1
+        # a violent swing is not sat out to the stroke's end: two samples in a row whose
+        # velocity error exceeds twice the best window's peak (+ violent_mm_s) close it now
+        e = cv - av
+        if self._best_vel != math.inf and (e > self._violent_lim or e < -self._violent_lim):
+            self._violent += 1
+            if self._violent >= 2:
+                self._force_osc = True
+                self._close_window()
+                return
+        else:
+            self._violent = 0
         if moving:
             self._moved = True
             self._still = 0
@@ -492,7 +510,7 @@ class ProductTuner:
         n = self._n
         cv, av, cp, ap, ct, at = self._buf
         sa = sp = se2 = 0.0
-        pk_ct = pk_cv = pk_pe = pk_v = pk_t = 0.0
+        pk_ct = pk_cv = pk_pe = pk_v = pk_t = pk_e = 0.0
         ok = True
         for k in range(n):
             e = cv[k] - av[k]
@@ -506,6 +524,8 @@ class ProductTuner:
                 pk_cv = abs(cv[k])
             if abs(pe) > pk_pe:
                 pk_pe = abs(pe)
+            if abs(e) > pk_e:
+                pk_e = abs(e)
             if abs(av[k]) > pk_v:
                 pk_v = abs(av[k])
             if abs(at[k]) > pk_t:
@@ -532,6 +552,7 @@ class ProductTuner:
         out.zcr = changes / (n - 1)
         out.torque_factor = tf
         out.peak_pos_err_mm = pk_pe
+        self._last_peak_e = pk_e
         out.peak_vel_mm_s = pk_v
         out.peak_trq_pct = pk_t
         out.score = out.mae_vel / cfg.score_vel_mm_s + out.mae_pos / cfg.score_pos_mm
@@ -778,6 +799,7 @@ class ProductTuner:
         self._best_vel = out.mae_vel
         self._best_pos = out.mae_pos
         out.best_score = out.score
+        self._violent_lim = 2.0 * self._last_peak_e + self._cfg.violent_mm_s
         out.noise_vel_mm_s = out.noise_vel_rel * out.mae_vel
         out.noise_pos_mm = out.noise_pos_rel * out.mae_pos
         if self._p.stiffness > out.highest_stable_level:
@@ -865,10 +887,20 @@ class ProductTuner:
         out, cfg = self.out, self._cfg
         level = self._p.stiffness
         if out.oscillating or self._near_supervision():
-            if out.oscillating and cfg.notch_available and not self._notch_tried \
-                    and self._fast_osc:
+            if self._notch_unverified:
+                self._remove_notch()          # the notch's own window swings: not the cure
+            elif out.oscillating and cfg.notch_available and not self._notch_tried \
+                    and self._fast_osc and self._fast_valid:
+                # the notch goes onto the best (stable) set, never onto the swinging one:
+                # measured there first, then the search climbs on with it (vendors verify a
+                # placed notch by measurement: the closed loop's line is not the plant's)
                 self._notch_tried = True
-                self._set_notch(self._p, self._fast_hz)
+                self._notch_unverified = True
+                self._set_notch(self._best, self._fast_hz)
+                self._p.copy_from(self._best)
+                self._best_vel = math.inf       # the notched best set is the new reference
+                self._ceiling = 0
+                self._no_gain = 0
                 self._fire(Rule.NOTCH_SET)
                 self._announce()
                 return
@@ -880,6 +912,7 @@ class ProductTuner:
                 self._best_vel = math.inf       # to be measured again in REFINE
             self._begin_refine()
             return
+        self._notch_unverified = False
         if self._better(both=False):       # the level search scores the sum of both errors
             self._remember_best()
             self._no_gain = 0
@@ -965,6 +998,8 @@ class ProductTuner:
         if out.faults > cfg.max_faults:
             self._fail(ProductError.REPEATED_FAULTS)
             return
+        if self._p.notch1_hz < cfg.notch_max_hz or self._best.notch1_hz < cfg.notch_max_hz:
+            self._remove_notch()
         level = self._p.stiffness
         self._ceiling = level if self._ceiling == 0 or level < self._ceiling else self._ceiling
         if self._state == Phase.SAFE_START or self._best_vel == math.inf:
@@ -977,7 +1012,10 @@ class ProductTuner:
             self._best.copy_from(self._p)
         else:
             self._fire(Rule.FAULT_BACK_OFF)
-            cap = level - 2 if level > 2 else 1
+            # two below the level that tripped, and one below the best set: the trip may have
+            # left the best set's margin thinner than its window showed
+            cap = level - 2 if level - 2 < self._best.stiffness - 1 else self._best.stiffness - 1
+            cap = cap if cap > 1 else 1
             if self._best.stiffness > cap:
                 self._set_level(self._best, cap)
                 self._best_vel = math.inf
@@ -1013,6 +1051,16 @@ class ProductTuner:
                              lim.spd_gain_max)
         p.spd_int2 = _clamp(lim.spd_int_min, 1.5 * p.spd_int1, lim.spd_int_max)
         p.trq_filt2 = p.trq_filt1
+
+    def _remove_notch(self) -> None:
+        """A placed notch that swings or trips is not the cure (its phase lag below the centre
+        can destabilise a mode just under it; the closed loop's line is not the plant's): off
+        again on the best and the current set, and not retried."""
+        off = self._initial.notch1_hz
+        self._p.notch1_hz = off
+        self._best.notch1_hz = off
+        self._notch_unverified = False
+        self._fire(Rule.NOTCH_REMOVED)
 
     def _set_notch(self, p: TunerParams, hz: float) -> None:
         """Notch 1 at the measured frequency: full depth, width notch_width (-3 dB band /

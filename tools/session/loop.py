@@ -108,7 +108,9 @@ class SessionOptions:
 METHODS = ("product", "paper")
 PRODUCT_POLL_S = 0.1  # product: log read every record, so a write lands in the stroke's dwell
 FAST_LOOK_S = 0.5     # product: drive time of the one fast look per window [s]
-FAST_LOOK_AFTER = 30  # ... taken this many samples into the window (mid-stroke, at speed)
+FAST_LOOK_AFTER = 30  # ... taken this many samples into the window (at speed: a ramp's own
+                      # error would read as a swing); a violent swing is caught earlier from the
+                      # 100 ms samples by the block itself
 
 
 def tuner_config(profile: DriveProfile, options: SessionOptions) -> TunerConfig:
