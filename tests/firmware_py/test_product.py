@@ -227,3 +227,58 @@ def test_bad_configuration_is_refused():
         ProductConfig(safe_level=8, inertia_level=6)
     with pytest.raises(ConfigError):
         ProductConfig(pos_scale_step=1.0)
+
+
+def _to_level_search(fb):
+    """Safe start, inertia settled, noise repeat: the block is in LEVEL with a best set."""
+    feed(fb, stroke())
+    feed(fb, stroke())
+    feed(fb, stroke(pos_err=5.0))
+    assert fb.out.phase == Phase.LEVEL
+
+
+def test_violent_samples_close_the_window_at_once_and_back_off(make):
+    fb = make()
+    _to_level_search(fb)
+    rows = stroke(pos_err=4.0)
+    n_before = fb.out.windows_evaluated
+    # two samples 200 mm/s off at speed: the window closes there, long before its end
+    wild = rows[:10] + [(400.0, 600.0, 0.0, -4.0, 0.0, 0.0), (400.0, 200.0, 0.0, -4.0, 0.0, 0.0)]
+    feed(fb, wild)
+    assert fb.out.windows_evaluated == n_before + 1
+    assert fb.out.oscillating and fb.out.rule_counts[Rule.OSC_BACK_OFF] == 1
+    assert fb.out.window_n == 12                 # 10 samples + the two wild ones
+    assert fb.out.phase == Phase.REFINE
+
+
+def test_notch_on_a_fresh_fast_look_goes_onto_the_best_set_and_comes_off_when_it_swings(make):
+    fb = make(notch_available=True)
+    _to_level_search(fb)
+    best_level = fb.best_params.stiffness
+    rows = stroke(pos_err=4.0)
+    feed(fb, rows[:20])
+    fb.inp.fast_valid = True                     # a servo-band line far above the 100 ms RMS
+    fb.inp.fast_vel_err_rms = 200.0
+    fb.inp.fast_dominant_hz = 310.0
+    feed(fb, rows[20:22])
+    fb.inp.fast_valid = False
+    feed(fb, rows[22:])
+    assert fb.out.rule == Rule.NOTCH_SET
+    assert fb.out.params.notch1_hz == pytest.approx(310.0)
+    assert fb.out.params.stiffness == best_level     # measured on the best set first
+    feed(fb, stroke(pos_err=4.0, osc=8.0))           # the notched set swings (ZCR)
+    assert fb.out.rule_counts[Rule.NOTCH_REMOVED] == 1
+    assert fb.best_params.notch1_hz >= 5000.0        # off again
+
+
+def test_feed_forward_trial_kept_when_the_lag_falls(make):
+    fb = make(vff_available=True)
+    _to_level_search(fb)
+    feed(fb, stroke(pos_err=4.0))
+    feed(fb, stroke(pos_err=4.0))
+    feed(fb, stroke(pos_err=4.0))                # no gain twice: refinement
+    assert fb.out.phase == Phase.REFINE and fb.out.rule == Rule.VFF_UP
+    assert fb.out.params.vel_ff_pct == pytest.approx(50.0)
+    feed(fb, stroke(pos_err=2.0))                # the lag halves
+    assert fb.out.rule_counts[Rule.TRIAL_KEPT] == 1
+    assert fb.best_params.vel_ff_pct == pytest.approx(50.0)
