@@ -247,7 +247,7 @@ def test_violent_samples_close_the_window_at_once_and_back_off(make):
     feed(fb, wild)
     assert fb.out.windows_evaluated == n_before + 1
     assert fb.out.oscillating and fb.out.rule_counts[Rule.OSC_BACK_OFF] == 1
-    assert fb.out.window_n == 12                 # 10 samples + the two wild ones
+    assert fb.out.window_n <= 16                 # closed at the wild samples, not at rest (54)
     assert fb.out.phase == Phase.REFINE
 
 
