@@ -294,7 +294,7 @@ def test_tune_quiet_prints_the_folder_and_the_final_status(tmp_path, capsys):
     emulator.start()
     out = tmp_path / "s"
     try:
-        code = main(["tune", "-i", "virtual", "-c", channel, "-n", "1", "--lockstep",
+        code = main(["tune", "--method", "paper", "-i", "virtual", "-c", channel, "-n", "1", "--lockstep",
                      "--window", "50", "--max-windows", "1", "--quiet", "--out", str(out)])
     finally:
         emulator.stop()

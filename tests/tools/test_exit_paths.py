@@ -89,7 +89,7 @@ def _assert_rolled_back(folder: Path, signum: int, rc: int, err: str) -> dict:
 # ---- demo (CANopen, lockstep) ------------------------------------------------------------------
 
 def _demo(out: Path, max_windows: int) -> _Job:
-    return _Job(["demo", "--scenario", "constant", "--window", "200", "--max-windows",
+    return _Job(["demo", "--method", "paper", "--scenario", "constant", "--window", "200", "--max-windows",
                  str(max_windows), "--out", str(out)])
 
 
@@ -146,7 +146,7 @@ def modbus_drive():
 
 
 def _tune_modbus(port: int, out: Path, max_windows: int) -> _Job:
-    return _Job(["tune", "--transport", "modbus", "--port", str(port), "--window", "200",
+    return _Job(["tune", "--method", "paper", "--transport", "modbus", "--port", str(port), "--window", "200",
                  "--max-windows", str(max_windows), "--poll", "0.2", "--out", str(out)])
 
 

@@ -26,7 +26,7 @@ NODE = 1
 # Realtime timing sped up: the drive's own clock, 40 simulated s per wall s (a session takes
 # seconds), but paced, so a link is never outrun by a drive that runs as fast as the CPU allows.
 SPEED = 40.0
-OPTIONS = dict(max_windows=4, window=200, poll_s=0.2)  # wall s between reads
+OPTIONS = dict(max_windows=4, window=200, poll_s=0.2, method="paper")  # wall s between reads
 
 
 def _session(kind: str, out_dir) -> dict:

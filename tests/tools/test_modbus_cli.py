@@ -34,7 +34,7 @@ def test_tune_over_modbus_against_an_emulator_in_another_process(tmp_path):
         first = emu.stdout.readline()
         assert f"Modbus TCP 127.0.0.1:{port} unit 4" in first, first
         tune = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "tune", "--transport", "modbus", "--port",
+            [sys.executable, "-m", "tools.cli", "tune", "--method", "paper", "--transport", "modbus", "--port",
              str(port), "--node-id", "4", "--window", "200", "--max-windows", "4", "--poll",
              "0.2", "--json", "--out", str(tmp_path / "s")],
             cwd=ROOT, capture_output=True, text=True, timeout=240)
@@ -61,7 +61,7 @@ def test_tune_over_modbus_with_nobody_listening_names_the_address(tmp_path):
     port = _free_port()
     t0 = time.monotonic()
     tune = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "tune", "--transport", "modbus", "--port", str(port),
+        [sys.executable, "-m", "tools.cli", "tune", "--method", "paper", "--transport", "modbus", "--port", str(port),
          "--out", str(tmp_path / "s")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert tune.returncode == 1
     assert f"127.0.0.1:{port}" in tune.stderr

@@ -10,12 +10,7 @@ import pytest
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("scenario", [
-    "constant",
-    pytest.param("variable", marks=pytest.mark.xfail(
-        reason="measured 12:45: MAE_pos 0.65x of before (needs the velocity feed-forward of h1)",
-        strict=False)),
-])
+@pytest.mark.parametrize("scenario", ["constant", "variable"])
 def test_demo_product_meets_the_issue_thresholds(scenario, tmp_path):
     env = dict(os.environ, PYTHONPATH=os.getcwd())
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--json", "--scenario",
@@ -29,4 +24,4 @@ def test_demo_product_meets_the_issue_thresholds(scenario, tmp_path):
     assert a["mae_pos"] <= 0.5 * b["mae_pos"]
     true = s["true_inertia_ratio_pct"]
     assert abs(s["inertia_estimate_pct"] - true) <= 0.10 * true
-    assert s["drive_time_s"] > 0
+    assert 0 < s["drive_time_s"] <= 600.0          # reported; the aim is under 300 s

@@ -87,7 +87,7 @@ def test_demo_json_has_the_documented_schema(demo_result):
                 "params_before", "params_after", "true_inertia_ratio_pct", "seconds"} <= set(s)
         for part in ("before", "after"):
             assert {"mae_vel", "mae_pos", "zcr", "vel_band"} <= set(s[part])
-        assert set(s["params_before"]) == set(LOGICAL_PARAMS)
+        assert set(LOGICAL_PARAMS) <= set(s["params_before"])   # + vel_ff_pct (product)
         assert s["params_before"]["spd_gain1"] == 75.0  # the paper's factory default (Table 2)
 
 
@@ -102,7 +102,8 @@ def test_demo_scenario_improves_tracking_and_estimates_inertia(demo_result, inde
     assert true == Plant.default().load.inertia_ratio_pct
     assert s["converged"]
     assert abs(s["inertia_estimate_pct"] - true) <= 0.15 * true
-    assert abs(s["params_after"]["inertia_ratio_pct"] - true) <= 0.15 * true
+    # the product method chooses the setting by measurement (it may sit below the estimate)
+    assert s["params_after"]["inertia_ratio_pct"] == s["inertia_setting_pct"]
     raw = json.loads((out / s["name"] / "params_after.json").read_text())["raw"]
     _assert_within_drive_limits(raw)
     _assert_session_folder(out / s["name"])
@@ -151,6 +152,7 @@ class Rig:
 
     def session(self, out: Path, *, progress_hook=None, trace_format="blf", **opts) -> dict:
         options = SessionOptions(name="e2e", program=opts.pop("program", "constant"),
+                                 method=opts.pop("method", "paper"),
                                  window=opts.pop("window", 300),
                                  max_windows=opts.pop("max_windows", 4), **opts)
         return run_canopen_session(self.master_bus, 1, DriveProfile.default(), options, out,
@@ -248,7 +250,7 @@ def test_sigint_to_a_running_demo_rolls_the_drive_back(tmp_path):
     out = tmp_path / "demo"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "demo", "--scenario", "constant", "--window", "200",
+        [sys.executable, "-m", "tools.cli", "demo", "--method", "paper", "--scenario", "constant", "--window", "200",
          "--max-windows", "20", "--out", str(out)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     decisions = out / "constant" / "decisions.jsonl"
@@ -356,7 +358,7 @@ def test_log_overrun_costs_the_overwritten_records_and_the_session_goes_on(tmp_p
         assert oldest > 0 and newest - oldest + 1 == 20000
         with pytest.raises(LogOverrun, match="overwritten"):
             link.read_log(0, 10)
-        session = TuningSession(link, DriveProfile.default(), SessionOptions(), tmp_path / "s")
+        session = TuningSession(link, DriveProfile.default(), SessionOptions(method="paper"), tmp_path / "s")
         session.out.mkdir(parents=True)
         session._open_log()
         recs = session._fetch()

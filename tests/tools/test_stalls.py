@@ -71,7 +71,7 @@ def test_modbus_session_on_a_drive_whose_clock_stands_still_ends_on_a_stall(tmp_
     rig = _Rig("sync")                      # sync timing: no SYNC over Modbus, time stands
     link = rig.link()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=200, max_windows=3,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=200, max_windows=3,
                                                               poll_s=0.2), tmp_path)
         exc = _run_bounded(session)
         assert isinstance(exc, SessionError), exc
@@ -107,7 +107,7 @@ def test_session_on_a_drive_another_master_switched_off_ends_with_not_enabled(tm
                          polls=40)
     link.connect()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=1000, max_windows=20,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=1000, max_windows=20,
                                                               poll_s=0.2), tmp_path)
         exc = _run_bounded(session)
         assert isinstance(exc, SessionError), exc
@@ -125,7 +125,7 @@ def test_session_whose_program_stopped_ends_with_program_not_running(tmp_path):
     other = rig.link()
     link = rig.link()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=1000, max_windows=20,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=1000, max_windows=20,
                                                               poll_s=0.2), tmp_path)
         real_advance = link.advance
         calls = {"n": 0}

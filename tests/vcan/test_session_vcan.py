@@ -38,7 +38,7 @@ SDO_RX = 0x603          # CiA 301: SDO client -> server, 0x600 + node
 SDO_TX = 0x583          # SDO server -> client, 0x580 + node
 HEARTBEAT = 0x703       # 0x700 + node
 LOG_PERIOD_S = 0.1      # 0x2F10:06 default, 100 ms
-SESSION_ARGS = ("--window", "50", "--poll", "2")
+SESSION_ARGS = ("--method", "paper", "--window", "50", "--poll", "2")
 # A session of two 50-sample windows plus its validation is a few hundred records of 100 ms,
 # tens of seconds of drive time (measured in the guest: emulate start, tune start and session
 # together 100 s).

@@ -47,7 +47,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
-    p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
+    p.set_defaults(func=run, paper_max_windows=10, defer_interrupt=True)
 
 
 def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:

@@ -24,10 +24,14 @@ TRACE_FORMATS = ("blf", "log")
 def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
     """The options of a tuning session; ``out_help`` says what --out is and its default."""
     g = p.add_argument_group("tuning session")
-    g.add_argument("--max-windows", type=int, default=12,
-                   help="stop after this many evaluated windows (default: %(default)s)")
+    g.add_argument("--max-windows", type=int, default=None,
+                   help="stop after this many evaluated windows (default: 40 with the product "
+                        "method, whose windows are one stroke each; 12 with the paper's, 10 in "
+                        "the demo)")
     g.add_argument("--window", type=int, default=1000,
-                   help="samples per window, 100 ms each (default: %(default)s = 100 s)")
+                   help="samples per window of the paper's method, 100 ms each (default: "
+                        "%(default)s = 100 s); the product method's windows are one stroke of the "
+                        "test-run program")
     g.add_argument("--strategy", choices=("table", "proportional"),
                    help="gain strategy: stiffness table or proportional factors "
                         "(default: the tuner's default, see README)")
@@ -111,6 +115,9 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
 
     if args.window < 50:
         raise UserError(f"--window must be at least 50 samples (got {args.window})")
+    method = getattr(args, "method", "product")
+    if args.max_windows is None:
+        args.max_windows = 40 if method == "product" else getattr(args, "paper_max_windows", 12)
     if args.max_windows < 1:
         raise UserError(f"--max-windows must be at least 1 (got {args.max_windows})")
     if not args.poll > 0:

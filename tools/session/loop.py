@@ -93,7 +93,7 @@ class SessionOptions:
 
     name: str = "constant"
     program: str = "constant"
-    max_windows: int = 12
+    max_windows: int | None = None  # None: 12 (paper), PRODUCT_MAX_WINDOWS (product)
     window: int = 1000
     hop: int | None = None
     strategy: str | None = None
@@ -106,6 +106,8 @@ class SessionOptions:
 
 
 METHODS = ("product", "paper")
+PAPER_MAX_WINDOWS = 12    # the paper's 100 s windows
+PRODUCT_MAX_WINDOWS = 40  # the product's stroke windows (a run takes 11-20 of them)
 PRODUCT_POLL_S = 0.1  # product: log read every record, so a write lands in the stroke's dwell
 FAST_LOOK_S = 0.5     # product: drive time of the one fast look per window [s]
 FAST_LOOK_AFTER = 30  # ... taken this many samples into the window (at speed: a ramp's own
@@ -134,7 +136,7 @@ def tuner_config(profile: DriveProfile, options: SessionOptions) -> TunerConfig:
         overrides["hop"] = options.hop
     if options.strategy is not None:
         overrides["strategy"] = options.strategy
-    overrides.setdefault("max_windows", options.max_windows)
+    overrides.setdefault("max_windows", options.max_windows or PAPER_MAX_WINDOWS)
     try:
         return TunerConfig(**overrides)
     except (TypeError, ValueError) as exc:
@@ -157,6 +159,7 @@ def product_config(profile: DriveProfile, options: SessionOptions) -> ProductCon
     if "torque_factor_lag_samples" in t:
         kw["lag_samples"] = int(t["torque_factor_lag_samples"])
     kw["vff_available"] = "vel_ff_pct" in profile.params
+    kw["max_windows"] = int(options.max_windows or PRODUCT_MAX_WINDOWS)
     try:
         return ProductConfig(**kw)
     except (TypeError, ValueError) as exc:
@@ -241,6 +244,11 @@ class TuningSession:
         if options.method not in METHODS:
             raise SessionError(f"unknown tuning method {options.method!r} "
                                f"(known: {', '.join(METHODS)})")
+        if options.max_windows is None:
+            import dataclasses
+            options = dataclasses.replace(options, max_windows=(
+                PRODUCT_MAX_WINDOWS if options.method == "product" else PAPER_MAX_WINDOWS))
+        self.opt = options
         self.config = tuner_config(profile, options)
         self.product_config = product_config(profile, options)
         # the parameters the session snapshots, writes and restores: the product method also
@@ -626,7 +634,7 @@ class TuningSession:
             self.error = f"the product tuner stopped with error {out.error_id.name}"
             self._restore(self.start_raw, self.error)
             return
-        self.status = "converged"
+        self.status = "max_windows" if out.rule_counts[Rule.WINDOW_LIMIT] else "converged"
         self._product_validate(tuner)
 
     _window_samples = 0
