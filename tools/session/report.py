@@ -28,6 +28,7 @@ PARAM_LABELS = {
     "notch2_hz": ("Notch 2 frequency (5000 = off)", "Hz"),
     "notch2_width": ("Notch 2 width", "-"),
     "notch2_depth": ("Notch 2 depth", "%"),
+    "vel_ff_pct": ("Velocity feed-forward", "%"),
 }
 RESULT_LABELS = (
     ("mae_vel", "MAE_vel", "mm/s"),
@@ -56,7 +57,8 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 # Shown digits: the drive's raw resolution (0.1 /s, 0.1 Hz, 0.1 ms, 0.01 ms, 1 %).
-_DIGITS = {"inertia_ratio_pct": 0, "trq_filt1": 2, "trq_filt2": 2, "stiffness": 0}
+_DIGITS = {"inertia_ratio_pct": 0, "trq_filt1": 2, "trq_filt2": 2, "stiffness": 0,
+           "vel_ff_pct": 1}
 
 
 _DIGITS.update({f"notch{n}_{k}": d for n in (1, 2) for k, d in (("hz", 0), ("width", 2),
@@ -75,6 +77,8 @@ def params_table(before: dict, after: dict) -> list[str]:
         if key.startswith("notch") and not (_notch_on(before, int(key[5]))
                                             or _notch_on(after, int(key[5]))):
             continue
+        if key not in before and key not in after:
+            continue                     # a parameter this session did not touch
         d = _DIGITS.get(key, 1)
         rows.append([f"{label} [{unit}]", _num(before.get(key), d), _num(after.get(key), d)])
     return _table(["Parameter", "before", "after"], rows)
@@ -110,6 +114,29 @@ def summary_lines(result: dict) -> list[str]:
     lines += params_table(result["params_before"], result["params_after"])
     lines.append("")
     lines += results_table(result)
+    lines += product_lines(result)
+    return lines
+
+
+def product_lines(result: dict) -> list[str]:
+    """What the product method found (nothing for the paper's): drive time, samples skipped,
+    the noise figure and how it was measured, the rules that fired."""
+    prod = result.get("product")
+    if not prod:
+        return []
+    lines = ["", f"method {result.get('method')}: drive time to the final set "
+                 f"{_num(result.get('drive_time_s'), 1)} s, samples skipped after writes "
+                 f"{prod.get('samples_skipped', '-')}"]
+    noise = prod.get("noise")
+    if noise:
+        lines.append(f"noise figure: MAE_vel {100 * noise['mae_vel_rel']:.1f} %, MAE_pos "
+                     f"{100 * noise['mae_pos_rel']:.1f} % ({noise['method']}); worse means "
+                     f"{noise['worse_means']}")
+    if prod.get("faults"):
+        lines.append("drive faults: " + ", ".join(
+            f"level {f['stiffness']} at {f['drive_time_s']} s" for f in prod["faults"]))
+    if prod.get("rules"):
+        lines.append("rules: " + ", ".join(f"{k} x{v}" for k, v in prod["rules"].items()))
     return lines
 
 
@@ -131,10 +158,11 @@ def write_report(session, result: dict) -> None:
         plots.append("metrics_per_window.png")
     md = [f"# {title}", "", f"Drive: {session.link.description}  ", f"Profile: {session.profile.path}",
           "", "```", *summary_lines(result), "```", "", "## Windows", "",
-          "| window | MAE_vel [mm/s] | MAE_pos [mm] | ZCR | inertia [%] | R |",
-          "|---|---|---|---|---|---|"]
+          "| window | phase | MAE_vel [mm/s] | MAE_pos [mm] | ZCR | inertia [%] | R |",
+          "|---|---|---|---|---|---|---|"]
     for i, w in enumerate(session.windows, start=1):
-        md.append(f"| {i} | {_num(w.get('mae_vel'))} | {_num(w.get('mae_pos'), 3)} | "
+        md.append(f"| {i} | {w.get('phase', '-')} | {_num(w.get('mae_vel'))} | "
+                  f"{_num(w.get('mae_pos'), 3)} | "
                   f"{_num(w.get('zcr'), 3)} | {_num(w.get('inertia_ratio_pct'), 0)} | "
                   f"{w.get('stiffness')} |")
     md += ["", "## Files", "",
