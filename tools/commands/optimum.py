@@ -49,8 +49,8 @@ def register(sub) -> None:
         help="search the best parameter set for a plant on the emulated axis (offline tuning)",
         description=(
             "Search the parameter space the tuner uses (stiffness level, inertia ratio setting "
-            "[%%], position-gain scale over the table's position gain, velocity feed-forward "
-            "[%%]) for the set with the lowest objective J = sqrt(MAE_vel/MAE_vel_factory x "
+            "[%], position-gain scale over the table's position gain, velocity feed-forward "
+            "[%]) for the set with the lowest objective J = sqrt(MAE_vel/MAE_vel_factory x "
             "MAE_pos/MAE_pos_factory) on the emulated axis running a test-run program; a set "
             "that faults the drive is infeasible. Progress on stderr; the best and the factory "
             "sets as a table (or --json)."),
@@ -115,7 +115,7 @@ def run(args) -> int:
         from tools.emulated.family import plant_family
         plant = plant_family(1, 0)[0][1]          # member 0 of any family: the default plant
     seed = plant.disturbance.seed if args.seed is None else args.seed
-    progress = None if (args.quiet or args.json) else (
+    progress = None if args.quiet else (
         lambda line: print(line, file=sys.stderr, flush=True))
     try:
         result = search(plant, program=args.program, budget=args.budget,
