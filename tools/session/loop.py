@@ -648,12 +648,13 @@ class TuningSession:
         inp.cmd_trq = float(rec["cmd_trq"])
         inp.act_trq = float(rec["act_trq"])
         n = tuner.out.windows_evaluated
+        measured_in = tuner.out.phase             # the phase the window was measured in
         tuner.cycle()
         out = tuner.out
         self._window_samples = self._window_samples + 1 if out.window_open else 0
         if out.windows_evaluated != n:
             inp.fast_valid = False
-            self._product_window(tuner)
+            self._product_window(tuner, measured_in)
         if out.update_ready:
             self._product_apply(tuner)
 
@@ -703,7 +704,7 @@ class TuningSession:
         cols["seq"] = np.arange(w.shape[1])
         return cols
 
-    def _product_window(self, tuner: ProductTuner) -> None:
+    def _product_window(self, tuner: ProductTuner, measured_in: Phase) -> None:
         out = tuner.out
         cols = self._product_cols(tuner)
         if out.phase == Phase.DONE and out.validated:
@@ -717,7 +718,8 @@ class TuningSession:
         entry = {
             "window": int(out.windows_evaluated),
             "param_set": int(self._counter),
-            "phase": Phase(out.phase).name,
+            "phase": Phase(measured_in).name,
+            "phase_next": Phase(out.phase).name,
             "rule": out.rule.name.lower(),
             "why": RULE_TEXT.get(out.rule, ""),
             "metrics": {"mae_vel": out.mae_vel, "mae_pos": out.mae_pos, "zcr": out.zcr,
