@@ -622,7 +622,17 @@ class TuningSession:
                     and self._fast_taken != tuner.out.windows_evaluated \
                     and self._window_samples >= FAST_LOOK_AFTER:
                 self._fast_taken = tuner.out.windows_evaluated
-                look = fast(FAST_LOOK_S)
+                try:
+                    look = fast(FAST_LOOK_S)
+                except DriveLost:
+                    raise
+                except LinkError as exc:
+                    # the fast look is optional: a refused capture costs this window's look,
+                    # the rules use the 100 ms data (counted and reported)
+                    look = None
+                    self.product["fast_look_errors"] = self.product.get(
+                        "fast_look_errors", 0) + 1
+                    self.progress(f"fast look failed ({exc}): this window uses the 100 ms log")
                 if look is not None:
                     self.drive_time_s += FAST_LOOK_S
                     tuner.inp.fast_valid = True
