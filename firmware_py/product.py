@@ -172,7 +172,7 @@ class ProductConfig:
     pos_scale_step: float = 1.5
     pos_scale_max: float = 4.0
     vff_step_pct: float = 20.0
-    vff_max_pct: float = 90.0
+    vff_max_pct: float = 100.0              # the whole command velocity fed forward
     inertia_lower_factor: float = 0.7
     following_window_mm: float = math.inf   # the drive's 0x6065 [mm]; inf = not known
     overspeed_mm_s: float = math.inf        # the drive's over-speed limit [mm/s]
@@ -946,8 +946,9 @@ class ProductTuner:
             self._announce()
             return
         # feed-forward first: the steady lag v (1 - vff) / Kp falls without touching the loop
-        if not self._vff_done and p.vel_ff_pct + cfg.vff_step_pct <= cfg.vff_max_pct:
-            p.vel_ff_pct = p.vel_ff_pct + cfg.vff_step_pct
+        if not self._vff_done and p.vel_ff_pct < cfg.vff_max_pct:
+            up = p.vel_ff_pct + cfg.vff_step_pct
+            p.vel_ff_pct = up if up < cfg.vff_max_pct else cfg.vff_max_pct
             self._trial_kind = Rule.VFF_UP
         elif not self._pos_done and self.out.pos_scale * cfg.pos_scale_step <= cfg.pos_scale_max:
             s = cfg.pos_scale_step
