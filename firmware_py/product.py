@@ -364,6 +364,8 @@ class ProductTuner:
         self._prev_total = math.nan   # total inertia (100 + J) % the last window implied
         self._sum_total = 0.0         # sum and count of the implied totals (the estimate)
         self._n_total = 0
+        self._sum_all = 0.0           # ... of every window, swinging and start ones too
+        self._n_all = 0
         self._settled_once = False
         self._prev_vel = math.nan
         self._prev_pos = math.nan
@@ -547,6 +549,9 @@ class ProductTuner:
         if tf == tf and self._state != Phase.SAFE_START:
             self._sum_total += (100.0 + self._p.inertia_ratio_pct) * tf
             self._n_total += 1
+        if tf == tf:                 # every window: the provisional estimate of a short run
+            self._sum_all += (100.0 + self._p.inertia_ratio_pct) * tf
+            self._n_all += 1
         out.mae_vel = sa / n
         out.mae_pos = sp / n
         out.zcr = changes / (n - 1)
@@ -578,6 +583,8 @@ class ProductTuner:
             self._n_total -= 1
         if self._n_total:
             out.inertia_estimate_pct = self._sum_total / self._n_total - 100.0
+        elif self._n_all:
+            out.inertia_estimate_pct = self._sum_all / self._n_all - 100.0
         if not (math.isfinite(out.mae_vel) and math.isfinite(out.mae_pos)):
             ok = False
         return 1.0 if ok else 0.0
