@@ -46,11 +46,13 @@ def plant_with(ratio_pct: float | None = None, resonance_hz: float | None = None
 
 
 def run_sim_session(plant: Plant, program: str = "constant", overrides: dict | None = None,
-                    max_windows: int = 12, seed: int = 1, out_dir: str | Path | None = None,
+                    max_windows: int | None = None, seed: int = 1,
+                    out_dir: str | Path | None = None,
                     *, window: int = 1000, profile: DriveProfile | None = None,
                     method: str = "paper") -> dict:
     """Tune ``plant`` with the test-run ``program`` (a name of the profile: constant, variable,
-    steps) in ``window``-record windows (100 ms records), at most ``max_windows`` of them.
+    steps) in ``window``-record windows (100 ms records), at most ``max_windows`` of them (None:
+    the method's default, 12 for the paper's, 40 stroke windows for the product's).
 
     ``method``: "paper" (the calibration grid of docs/tuner.md) or "product".
     ``overrides``: TunerConfig fields over the profile's ``[tuner]`` table; ``seed``: the axis'
