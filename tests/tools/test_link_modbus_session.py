@@ -26,7 +26,11 @@ NODE = 1
 # Realtime timing sped up: the drive's own clock, 40 simulated s per wall s (a session takes
 # seconds), but paced, so a link is never outrun by a drive that runs as fast as the CPU allows.
 SPEED = 40.0
-OPTIONS = dict(max_windows=4, window=200, poll_s=0.2, method="paper")  # wall s between reads
+# the paper's method with the calibration flags the profile carried until issue 13 (a 4-window
+# session that must improve: what this test compares is the link, not the method)
+from tests.tools.test_tuner_plants import CALIBRATION_FLAGS  # noqa: E402
+OPTIONS = dict(max_windows=4, window=200, poll_s=0.2, method="paper",  # wall s between reads
+               tuner_overrides=dict(CALIBRATION_FLAGS))
 
 
 def _session(kind: str, out_dir) -> dict:

@@ -3,6 +3,11 @@ two processes, the drive served over Modbus TCP on 127.0.0.1, a whole session th
 
 from __future__ import annotations
 
+from tests.tools.test_tuner_plants import CALIBRATION_FLAGS
+
+# the paper's method with the calibration flags the profile carried until issue 13
+CALIBRATION_ARGS = [a for k, v in CALIBRATION_FLAGS.items() for a in ("--tuner", f"{k}={v}")]
+
 import json
 import signal
 import socket
@@ -36,7 +41,7 @@ def test_tune_over_modbus_against_an_emulator_in_another_process(tmp_path):
         tune = subprocess.run(
             [sys.executable, "-m", "tools.cli", "tune", "--method", "paper", "--transport", "modbus", "--port",
              str(port), "--node-id", "4", "--window", "200", "--max-windows", "4", "--poll",
-             "0.2", "--json", "--out", str(tmp_path / "s")],
+             "0.2", "--json", "--out", str(tmp_path / "s"), *CALIBRATION_ARGS],
             cwd=ROOT, capture_output=True, text=True, timeout=240)
         assert tune.returncode == 0, tune.stderr
         doc = json.loads(tune.stdout)
