@@ -27,7 +27,8 @@ from tools.logs.table import read_csv
 from tools.profiles.profile import DriveProfile
 from tools.session.loop import SessionOptions, TuningSession
 
-OPTIONS = dict(name="live", program="constant", window=300, max_windows=3)
+# the paper method: its windows are fixed-length, so window k of at most 3 is known in advance
+OPTIONS = dict(name="live", program="constant", window=300, max_windows=3, method="paper")
 
 
 def _session(out: Path, observer=None) -> dict:

@@ -47,7 +47,7 @@ def _raw_set(level: int, inertia: float, scale: float, vff: float) -> dict[int, 
            "spd_gain1": sg, "spd_int1": si, "trq_filt1": tf, "pos_gain2": pg * scale * 0.6,
            "spd_gain2": sg * 50.0 / 75.0, "spd_int2": 1.5 * si, "trq_filt2": tf,
            "pos_cmd_filter": 0.0, "vel_ff_pct": vff}
-    pmap = {**PROFILE.params, **PROFILE.search_params}
+    pmap = dict(PROFILE.params)
     return {pmap[k].index: int(round(v / pmap[k].scale)) for k, v in eng.items()}
 
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.profiles.profile import (LOGICAL_PARAMS, NOTCH_PARAMS, OPTIONAL_PARAMS, SEARCH_PARAMS,
+from tools.profiles.profile import (LOGICAL_PARAMS, NOTCH_PARAMS, OPTIONAL_PARAMS,
                                    DriveProfile, ProfileError)
 
 DEFAULT = Path(__file__).resolve().parents[2] / "tools" / "profiles" / "emulated_drive.toml"
@@ -12,8 +12,8 @@ DEFAULT = Path(__file__).resolve().parents[2] / "tools" / "profiles" / "emulated
 
 def test_default_profile_maps_every_logical_parameter_to_panasonic_numbering():
     p = DriveProfile.default()
-    assert set(p.params) == set(LOGICAL_PARAMS) and set(p.search_params) == set(SEARCH_PARAMS)
-    assert p.search_params["vel_ff_pct"].index == 0x3110 and p.search_params["vel_ff_pct"].to_raw(30.0) == 300
+    assert set(p.params) == set(LOGICAL_PARAMS)
+    assert p.params["vel_ff_pct"].index == 0x3110 and p.params["vel_ff_pct"].to_raw(30.0) == 300
     assert p.params["spd_gain1"].index == 0x3101 and p.params["spd_gain1"].scale == 0.1
     assert p.params["trq_filt1"].to_raw(0.5) == 50
     assert p.params["pos_gain1"].to_eng(500) == pytest.approx(50.0)

@@ -71,7 +71,7 @@ def test_modbus_session_on_a_drive_whose_clock_stands_still_ends_on_a_stall(tmp_
     rig = _Rig("sync")                      # sync timing: no SYNC over Modbus, time stands
     link = rig.link()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=200, max_windows=3,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=200, max_windows=3,
                                                               poll_s=0.2), tmp_path)
         exc = _run_bounded(session)
         assert isinstance(exc, SessionError), exc
@@ -79,7 +79,8 @@ def test_modbus_session_on_a_drive_whose_clock_stands_still_ends_on_a_stall(tmp_
         assert rig.raw() == rig.start_raw
         assert rig.drive.state is not State.OPERATION_ENABLED
         after = json.loads((tmp_path / "params_after.json").read_text())
-        assert after["raw"] == rig.start_raw and after["status"] == "stalled"
+        held = {k: after["raw"][k] for k in rig.start_raw}    # (+ vel_ff_pct, product method)
+        assert held == rig.start_raw and after["status"] == "stalled"
     finally:
         link.close()
         rig.close()
@@ -106,7 +107,7 @@ def test_session_on_a_drive_another_master_switched_off_ends_with_not_enabled(tm
                          polls=40)
     link.connect()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=1000, max_windows=20,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=1000, max_windows=20,
                                                               poll_s=0.2), tmp_path)
         exc = _run_bounded(session)
         assert isinstance(exc, SessionError), exc
@@ -124,7 +125,7 @@ def test_session_whose_program_stopped_ends_with_program_not_running(tmp_path):
     other = rig.link()
     link = rig.link()
     try:
-        session = TuningSession(link, PROFILE, SessionOptions(window=1000, max_windows=20,
+        session = TuningSession(link, PROFILE, SessionOptions(method="paper", window=1000, max_windows=20,
                                                               poll_s=0.2), tmp_path)
         real_advance = link.advance
         calls = {"n": 0}

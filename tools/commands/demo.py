@@ -50,7 +50,7 @@ def register(sub) -> None:
                         "the built-in plant's is 1); the report says which seed was used")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
-    p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
+    p.set_defaults(func=run, paper_max_windows=10, defer_interrupt=True)
 
 
 def run_scenario(name: str, plant: Plant, args, out: Path, profile, live=None) -> dict:

@@ -25,10 +25,14 @@ TRACE_FORMATS = ("blf", "log")
 def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
     """The options of a tuning session; ``out_help`` says what --out is and its default."""
     g = p.add_argument_group("tuning session")
-    g.add_argument("--max-windows", type=int, default=12,
-                   help="stop after this many evaluated windows (default: %(default)s)")
+    g.add_argument("--max-windows", type=int, default=None,
+                   help="stop after this many evaluated windows (default: 40 with the product "
+                        "method, whose windows are one stroke each; 12 with the paper's, 10 in "
+                        "the demo)")
     g.add_argument("--window", type=int, default=1000,
-                   help="samples per window, 100 ms each (default: %(default)s = 100 s)")
+                   help="samples per window of the paper's method, 100 ms each (default: "
+                        "%(default)s = 100 s); the product method's windows are one stroke of the "
+                        "test-run program")
     g.add_argument("--strategy", choices=("table", "proportional"),
                    help="gain strategy: stiffness table or proportional factors "
                         "(default: the tuner's default, see README)")
@@ -48,6 +52,11 @@ def add_session_arguments(p: argparse.ArgumentParser, out_help: str) -> None:
                    help="override one tuner configuration field (repeatable), e.g. "
                         "--tuner zcr_deadband=3.0; every field with its unit and default: "
                         "docs/tuner.md, 'Configuration'")
+    g.add_argument("--method", choices=("product", "paper"), default="product",
+                   help="tuning method: product (the product's rule set, firmware_py/product.py: "
+                        "safe start, inertia first, level search with notch and supervision "
+                        "margins, off-table position gain and feed-forward) or paper (Karakaya "
+                        "et al. as published, firmware_py/autotuner.py) (default: %(default)s)")
     g.add_argument("--poll", type=float, default=5.0,
                    help="drive time between log reads [s] (default: %(default)s); the live "
                         "view's charts get new samples once per poll")
@@ -109,13 +118,17 @@ def options_from_args(args, name: str, program: str) -> SessionOptions:
 
     if args.window < 50:
         raise UserError(f"--window must be at least 50 samples (got {args.window})")
+    method = getattr(args, "method", "product")
+    if args.max_windows is None:
+        args.max_windows = 40 if method == "product" else getattr(args, "paper_max_windows", 12)
     if args.max_windows < 1:
         raise UserError(f"--max-windows must be at least 1 (got {args.max_windows})")
     if not args.poll > 0:
         raise UserError(f"--poll must be > 0 s (got {args.poll})")
     return SessionOptions(name=name, program=program, max_windows=args.max_windows,
                           window=args.window, strategy=args.strategy, keep_best=args.keep_best,
-                          poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner))
+                          poll_s=args.poll, tuner_overrides=parse_tuner_overrides(args.tuner),
+                          method=getattr(args, "method", "product"))
 
 
 def check_tuner_config(profile: DriveProfile, options: SessionOptions) -> None:

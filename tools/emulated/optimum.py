@@ -180,7 +180,7 @@ class Scorer:
                                f"{self.window_s:g} s, {self.settle_s:g} s)")
         self.table = default_table()
         # every parameter the profile maps: the session's and the searched-only ones
-        self.pmap = {**self.profile.params, **self.profile.search_params}
+        self.pmap = dict(self.profile.params)
         records = int(round(self.window_s * 10))
         self.config: TunerConfig = tuner_config(self.profile, SessionOptions(window=records))
         self.factory = self._factory_params()

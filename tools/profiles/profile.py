@@ -15,9 +15,9 @@ from pathlib import Path
 from tools.errors import ToolsError
 
 # The tuner's logical parameters (firmware_py.params.TunerParams fields), in report order.
-# The notch filters are optional: a drive without them (or an older profile) leaves a notch's
-# three entries out, and the session then neither reads nor writes them (the tuner keeps them
-# "off"); a notch is mapped whole or not at all.
+# The notch filters and the velocity feed-forward are optional: a drive without them (or an
+# older profile) leaves their entries out, and the session then neither reads nor writes them
+# (the tuner keeps its defaults); a notch is mapped whole or not at all.
 LOGICAL_PARAMS = (
     "inertia_ratio_pct",
     "pos_gain1",
@@ -36,17 +36,13 @@ LOGICAL_PARAMS = (
     "notch2_hz",
     "notch2_width",
     "notch2_depth",
+    "vel_ff_pct",       # velocity feed-forward gain [%] (0x3110 on the emulated drive)
 )
 
 #: the optional ones, a notch's three entries together
 NOTCH_PARAMS = (("notch1_hz", "notch1_width", "notch1_depth"),
                 ("notch2_hz", "notch2_width", "notch2_depth"))
-OPTIONAL_PARAMS = tuple(name for group in NOTCH_PARAMS for name in group)
-# Parameters a profile may map that the tuning session neither snapshots nor writes: the
-# offline search (`servotune optimum`) varies them where a profile maps them.
-SEARCH_PARAMS = (
-    "vel_ff_pct",       # velocity feed-forward gain [%] (0x3110 on the emulated drive)
-)
+OPTIONAL_PARAMS = tuple(name for group in NOTCH_PARAMS for name in group) + ("vel_ff_pct",)
 
 _TYPES = {
     "UNSIGNED8": (0, 0xFF),
@@ -105,8 +101,6 @@ class DriveProfile:
     log: dict[str, int]
     test_run: dict
     tuner: dict = field(default_factory=dict)
-    #: SEARCH_PARAMS the profile maps (kept apart: the session handles ``params`` only)
-    search_params: dict[str, ParamMap] = field(default_factory=dict)
 
     @classmethod
     def default(cls) -> "DriveProfile":
@@ -143,16 +137,15 @@ class DriveProfile:
         if not isinstance(raw_params, dict):
             raise ProfileError(f"{origin}: missing table [params]")
         params: dict[str, ParamMap] = {}
-        search_params: dict[str, ParamMap] = {}
         for group in NOTCH_PARAMS:
             given = [name for name in group if name in raw_params]
             if given and len(given) != len(group):
                 missing = next(name for name in group if name not in raw_params)
                 raise ProfileError(f"{origin}: missing parameter params.{missing} (a notch "
                                    f"is mapped with all of {', '.join(group)} or none)")
-        for name in LOGICAL_PARAMS + SEARCH_PARAMS:
+        for name in LOGICAL_PARAMS:
             if name not in raw_params:
-                if name in OPTIONAL_PARAMS or name in SEARCH_PARAMS:
+                if name in OPTIONAL_PARAMS:
                     continue
                 raise ProfileError(f"{origin}: missing parameter params.{name}")
             entry = raw_params[name]
@@ -168,13 +161,13 @@ class DriveProfile:
             sub = need(entry, "subindex", where)
             if not (0 <= index <= 0xFFFF and 0 <= sub <= 0xFF):
                 raise ProfileError(f"{origin}: {where} index/subindex out of range")
-            (search_params if name in SEARCH_PARAMS else params)[name] = ParamMap(
+            params[name] = ParamMap(
                 name, index, sub, scale, type_name, str(entry.get("unit", "")))
-        unknown = set(raw_params) - set(LOGICAL_PARAMS) - set(SEARCH_PARAMS)
+        unknown = set(raw_params) - set(LOGICAL_PARAMS)
         if unknown:
             raise ProfileError(
                 f"{origin}: unknown parameter params.{sorted(unknown)[0]} "
-                f"(known: {', '.join(LOGICAL_PARAMS + SEARCH_PARAMS)})")
+                f"(known: {', '.join(LOGICAL_PARAMS)})")
         staging = {k: need(data.get("staging", {}), k, "staging") for k in (
             "index", "stage_subindex", "commit_subindex", "discard_subindex", "counter_subindex")}
         log = {k: need(data.get("log", {}), k, "log") for k in (
@@ -197,5 +190,4 @@ class DriveProfile:
             log=log,
             test_run=test_run,
             tuner=tuner,
-            search_params=search_params,
         )
