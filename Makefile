@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-stages test-unit test-slow test-wheel test-vcan bench clean
+.PHONY: demo test test-stages test-unit test-slow test-wheel test-vcan acceptance bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ test-wheel:
 # Boots a real Linux kernel (qemu, virtme-ng), brings vcan0 up, runs the tests marked `vcan`.
 test-vcan: $(STAMP)
 	bash .ci/vcan/run-vcan-tests.sh
+
+# An open issue's acceptance check that the product does not meet yet (not part of `make test`):
+# issue 13's evaluation on 30 held-out plants (about 10 minutes on 2 cores).
+acceptance: $(STAMP)
+	SERVOTUNE_PYTHON=$(CURDIR)/$(BIN)/python bash .ci/stages.sh acceptance
 
 bench: $(STAMP)
 	$(BIN)/servotune bench

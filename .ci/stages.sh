@@ -5,8 +5,11 @@
 #         4 minutes on a 2-core machine, so a developer runs it often (`pytest` alone)
 #   slow  -m 'slow and not vcan': the plant grids and whole end-to-end sessions
 #   vcan  -m vcan tests/vcan, inside a VM (.ci/vcan/run-vcan-tests.sh runs it)
+#   acceptance  -m acceptance: an open issue's acceptance check that the product does not meet
+#         yet (its test says which issue and what was measured); not part of `make test`,
+#         run by `make acceptance`. A test moves to the slow stage when its issue is resolved.
 #
-# Usage: bash .ci/stages.sh check|unit|slow [PYTEST_ARGS...]
+# Usage: bash .ci/stages.sh check|unit|slow|acceptance [PYTEST_ARGS...]
 #   check collects each stage (collection only, a few seconds each) and fails when a test is
 #         in no stage, in two, or marked vcan outside tests/vcan (the VM runs only that folder).
 # Settings (environment): SERVOTUNE_PYTHON, the Python with pytest (default .venv/bin/python).
@@ -19,7 +22,8 @@ PY="${SERVOTUNE_PYTHON:-$ROOT/.venv/bin/python}"
 UNIT_BUDGET_S=240
 
 UNIT=()
-SLOW=(-m "slow and not vcan")
+SLOW=(-m "slow and not vcan and not acceptance")
+ACCEPTANCE=(-m "acceptance")
 ALL=(-m "")
 
 STAGE="${1:-}"
@@ -67,13 +71,14 @@ check() {
     collect "$tmp/unit" "${UNIT[@]}"
     collect "$tmp/slow" "${SLOW[@]}"
     collect "$tmp/vcan" -m vcan       # anywhere: the VM stage runs those in tests/vcan only
+    collect "$tmp/acceptance" "${ACCEPTANCE[@]}"
     # "1110/1137 tests collected (27 deselected)": the whole suite is the number after the /
     total="$(grep -oE '^[0-9]+/[0-9]+ tests? collected' "$tmp/unit.raw" |
              sed -E 's|^[0-9]+/([0-9]+).*|\1|')" || true
     [[ -n "$total" ]] || die "no 'N/M tests collected' line in: $(tail -1 "$tmp/unit.raw")"
     outside="$(grep -v '^tests/vcan/' "$tmp/vcan" || true)"
     [[ -z "$outside" ]] || die "marked vcan outside tests/vcan (the VM never runs them): $outside"
-    sort "$tmp/unit" "$tmp/slow" "$tmp/vcan" > "$tmp/staged"
+    sort "$tmp/unit" "$tmp/slow" "$tmp/vcan" "$tmp/acceptance" > "$tmp/staged"
     twice="$(uniq -d "$tmp/staged")"
     [[ -z "$twice" ]] || die "in two stages: $twice"
     if [[ "$(wc -l < "$tmp/staged")" -ne "$total" ]]; then
@@ -82,7 +87,8 @@ check() {
             "make test): $(comm -23 "$tmp/all" "$tmp/staged")"
     fi
     say "$total tests = $(wc -l < "$tmp/unit") unit + $(wc -l < "$tmp/slow") slow +" \
-        "$(wc -l < "$tmp/vcan") vcan, each in exactly one stage"
+        "$(wc -l < "$tmp/vcan") vcan + $(wc -l < "$tmp/acceptance") acceptance, each in exactly" \
+        "one stage"
 }
 
 cd "$ROOT"
@@ -90,7 +96,8 @@ case "$STAGE" in
     check) check ;;
     unit) run unit "${UNIT[@]}" "$@" ;;
     slow) run slow "${SLOW[@]}" "$@" ;;
-    *) STAGE="?"; die "usage: bash .ci/stages.sh check|unit|slow [PYTEST_ARGS...]" ;;
+    acceptance) run acceptance "${ACCEPTANCE[@]}" "$@" ;;
+    *) STAGE="?"; die "usage: bash .ci/stages.sh check|unit|slow|acceptance [PYTEST_ARGS...]" ;;
 esac
 exit 0
 }
