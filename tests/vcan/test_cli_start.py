@@ -36,6 +36,13 @@ def test_build_parser_with_every_subcommand_imports_no_heavy_module():
     assert heavy == []
 
 
+def test_optimum_defaults_match_the_search():
+    from tools.commands import optimum as command
+    from tools.emulated import optimum as search
+    for name in ("DEFAULT_BUDGET", "DEFAULT_WINDOW_S", "DEFAULT_SETTLE_S", "DEFAULT_REPORT_S"):
+        assert getattr(command, name) == getattr(search, name), name
+
+
 def test_emulate_timing_choices_match_the_device():
     from drive_emulator.device import TIMING_MODES as device_modes
     from tools.commands.emulate import TIMING_MODES

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
-from tools.emulated.plantfile import load_plant, plant_seed
 from tools.live.options import start_live
 from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
                                  options_from_args)
@@ -23,6 +22,18 @@ if TYPE_CHECKING:          # annotations only; imported where used
     from drive_emulator.plant import Plant
 
 SCENARIOS = {"constant": "constant", "variable": "variable"}
+
+
+# The plant file tools load the emulator: imported when used, so that registering the parser
+# stays light (tests/vcan/test_cli_start.py).
+def load_plant(path):
+    from tools.emulated.plantfile import load_plant as load
+    return load(path)
+
+
+def plant_seed(plant, option):
+    from tools.emulated.plantfile import plant_seed as seed
+    return seed(plant, option)
 
 
 def register(sub) -> None:

@@ -17,7 +17,6 @@ from pathlib import Path
 from protocol.cobid import check_node_id
 from protocol.errors import NodeIdError
 from tools.commands.busargs import add_bus_arguments, open_bus
-from tools.emulated.plantfile import load_plant, plant_seed
 from tools.errors import JobError, UserError
 from tools.live.options import add_live_arguments, start_live
 
@@ -25,6 +24,18 @@ from tools.live.options import add_live_arguments, start_live
 # the emulator (numpy, python-can): every servotune start registers this parser.
 # tests/vcan/test_cli_start.py checks that the two agree.
 TIMING_MODES = ("sync", "realtime", "free")
+
+
+# The plant file tools load the emulator: imported when used, so that registering the parser
+# stays light (tests/vcan/test_cli_start.py).
+def load_plant(path):
+    from tools.emulated.plantfile import load_plant as load
+    return load(path)
+
+
+def plant_seed(plant, option):
+    from tools.emulated.plantfile import plant_seed as seed
+    return seed(plant, option)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -11,12 +11,17 @@ from pathlib import Path
 from tools.errors import UserError
 
 PROGRAMS = ("constant", "variable", "steps")
+# The search's defaults, written out so that registering the parser loads no emulator
+# (tests/vcan/test_cli_start.py pins them to tools.emulated.optimum).
+DEFAULT_BUDGET = 40
+DEFAULT_WINDOW_S = 26.0
+DEFAULT_SETTLE_S = 1.0
+DEFAULT_REPORT_S = 100.0
 
 
 def add_search_arguments(p) -> None:
     """The search's options (shared with `servotune evaluate`)."""
-    from tools.emulated import optimum as o
-
+    o = sys.modules[__name__]
     g = p.add_argument_group("optimum search")
     g.add_argument("--budget", type=int, default=o.DEFAULT_BUDGET, metavar="SETS",
                    help="most parameter sets scored per search (default: %(default)s)")
