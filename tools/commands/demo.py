@@ -34,17 +34,22 @@ def register(sub) -> None:
             "tuned by a full session per scenario. Prints before/after tables and writes each "
             "session folder with its plots."),
     )
-    p.add_argument("--scenario", choices=("constant", "variable", "all", "identify"),
+    p.add_argument("--scenario", choices=("constant", "variable", "all", "identify", "scara"),
                    default="all",
                    help="constant / variable: tune the 400 W drive with the heuristic tuner "
                         "(Karakaya et al.) on that test-run program; all: both; identify: the Zhao et al. (2015) "
                         "flow on the emulated zhao drive (sweep, fit, Fibonacci tuning, "
-                        "comparison with Ziegler-Nichols and the heuristic set over CANopen) "
-                        "(default: %(default)s)")
+                        "comparison with Ziegler-Nichols and the heuristic set over CANopen); "
+                        "scara: the Kato et al. (1991) experiment on the emulated two-axis "
+                        "flexible-joint SCARA (PD servo alone vs adaptive nonlinear "
+                        "compensation, in this process) (default: %(default)s)")
     p.add_argument("--plant", type=Path,
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
-                        "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
-    p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
+                        "the built-in zhao plant, drive_emulator/zhao_plant.toml; for --scenario "
+                        "scara the built-in SCARA, drive_emulator/scara_plant.toml)")
+    p.add_argument("--seed", type=int, default=1,
+                   help="emulator noise seed; for --scenario scara the seed of the random "
+                        "estimation reference (default: 1)")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
@@ -219,11 +224,40 @@ def run_identify(args) -> int:
     return 0
 
 
+def run_scara(args) -> int:
+    """Kato et al. (1991) on the emulated SCARA: PD alone vs adaptive compensation."""
+    from drive_emulator.scara import ScaraPlantError
+    from tools.emulated.scara_demo import run_demo, summary_lines
+    from tools.session.runner import default_out_dir
+
+    quiet = args.quiet or args.json
+    out = (args.out or default_out_dir("demo")) / "scara"
+
+    def progress(line: str) -> None:
+        if not quiet:
+            print(f"[scara] {line}", file=sys.stderr, flush=True)
+
+    try:
+        doc = run_demo(args.plant, args.seed, out, progress=progress)
+    except ScaraPlantError as exc:
+        raise UserError(str(exc)) from None
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print("\n".join(summary_lines(doc)))
+        print(f"\nplots and scara.json: {out}")
+    if doc["failures"]:
+        raise JobError("scenario scara: " + "; ".join(doc["failures"]))
+    return 0
+
+
 def run(args) -> int:
     from drive_emulator.plant import Plant
 
     if args.scenario == "identify":
         return run_identify(args)
+    if args.scenario == "scara":
+        return run_scara(args)
     from tools.links.base import LinkError
     from tools.session.report import summary_lines
     from tools.session.runner import default_out_dir

@@ -47,6 +47,7 @@ class ExperimentConfig:
     band_frac: float = 1e-3
     random_span_deg: tuple[float, float] = (40.0, 60.0)
     random_acc_radps2: tuple[float, float] = (8.0, 40.0)
+    identifiable_rel_std: float = 0.02
     # the catalogue's physical values (the phi's start): what a data sheet and a CAD model give
     catalogue: dict = field(default_factory=lambda: {
         "M12": 0.2, "m11": 1.2, "m12": 0.09, "b1": 1.0, "b2": 0.3, "KS1": 1.0e4, "KS2": 1.6e3})
@@ -122,6 +123,28 @@ class _Rig:
         for k in range(n):
             self.sync()
             b.inp.move = False
+
+
+def identifiability(block: ScaraCompensator) -> np.ndarray:
+    """Relative standard deviation of each phi from the data's information (the estimator's
+    ``info``, with its forgetting: the last few seconds of excitation) through the constrained
+    parametrisation psi (Cramér-Rao with the block's assumed noise): cov = J (J' W J)^-1 J'."""
+    psi = block._psi
+    J = np.zeros((N_PHI, 7))
+    m, i, k, b1, b2, c1, c2 = psi
+    for row, col, val in ((0, 0, c1), (0, 5, m), (1, 1, c1), (1, 5, i), (2, 2, c1), (2, 5, k),
+                          (3, 3, c1), (3, 5, b1), (4, 0, 1.0), (5, 1, 1.0), (6, 2, 1.0),
+                          (7, 3, 1.0), (8, 0, c2), (8, 6, m), (9, 2, c2), (9, 6, k),
+                          (10, 4, c2), (10, 6, b2), (11, 0, 1.0), (12, 2, 1.0), (13, 4, 1.0)):
+        J[row, col] = val
+    H = J.T @ block.info @ J
+    try:
+        cov = J @ np.linalg.inv(H) @ J.T
+    except np.linalg.LinAlgError:
+        return np.full(N_PHI, np.inf)
+    theta = J @ np.zeros(7) + np.array([m * c1, i * c1, k * c1, b1 * c1, m, i, k, b1, m * c2,
+                                         k * c2, b2 * c2, m, k, b2])
+    return np.sqrt(np.clip(np.diag(cov), 0, None)) / np.abs(theta)
 
 
 def _metrics(rec, plant, cfg, start_rad, goal_rad, t0):
@@ -215,9 +238,12 @@ def run_experiment(plant: ScaraPlant, cfg: ExperimentConfig | None = None,
     ad.move(goal, T, T1, cfg.dwell_s)
     ad_metrics, ad_series = _metrics(ad.rec, plant, cfg, start, goal, t0)
     phi_true = true_phi(plant)
+    rel_std = identifiability(b)
     result["joints"] = [{"joint": j + 1, "pd": pd_metrics[j], "adaptive": ad_metrics[j]}
                         for j in range(2)]
     result["phi"] = [{"name": PHI_NAMES[k], "estimate": float(b.phi[k]), "true": phi_true[k],
+                      "identifiable": bool(rel_std[k] < cfg.identifiable_rel_std),
+                      "rel_std": float(rel_std[k]),
                       "catalogue": catalogue_phi(cfg)[k]} for k in range(N_PHI)]
     result["series"] = {"pd": pd_series, "adaptive": ad_series}
     result["updates"] = b.out.updates
