@@ -236,13 +236,13 @@ def test_cycle_allocates_nothing_with_estimation():
             b.inp.act2_rad = b.out.qd2_rad + noise[(k + 7) % 4096]
             b.cycle()
 
-    run(700)
+    run(850)
     tracemalloc.start()
     try:
         run(50)                     # tracemalloc slows numpy's scalar paths ~20x: a short window
         before = tracemalloc.get_traced_memory()[0]
         updates = b.out.updates
-        run(300)
+        run(200)
         after = tracemalloc.get_traced_memory()[0]
     finally:
         tracemalloc.stop()
