@@ -56,8 +56,8 @@ reference starts at the measured motor angles.
 Error ids (``ScaraError``):
     NONE              no error.
     NONFINITE_INPUT   a measured angle or a move input was NaN or infinite.
-    INVALID_MOVE      move_time_s <= 0, accel_time_s <= 0 or > move_time_s / 2, or a move
-                      longer than ``max_move_time_s``.
+    INVALID_MOVE      move_time_s <= 0, accel_time_s <= 0 or > move_time_s / 2, a move
+                      longer than ``max_move_time_s``, or a move requested while one runs.
     FOLLOWING_ERROR   a motor angle left the reference by more than ``max_following_error_rad``.
     DIVERGED          the estimator's state became non-finite (it is reset to the catalogue).
 """
@@ -516,7 +516,8 @@ class ScaraCompensator:
                 and _finite(i.accel_time_s)):
             self._fail(ScaraError.NONFINITE_INPUT)
             return False
-        if not (0.0 < i.move_time_s <= c.max_move_time_s and 0.0 < i.accel_time_s
+        if self._state == ScaraState.MOVE or not (
+                0.0 < i.move_time_s <= c.max_move_time_s and 0.0 < i.accel_time_s
                 and 2.0 * i.accel_time_s <= i.move_time_s):
             self._fail(ScaraError.INVALID_MOVE)
             return False

@@ -288,6 +288,20 @@ def test_handshake_errors_and_bad_config():
         make_block(filter_hz=200.0)
 
 
+def test_a_move_requested_during_a_move_is_refused():
+    b = make_block()
+    b.inp.execute = True
+    b.cycle()
+    b.inp.target1_rad = 0.1
+    b.inp.move = True
+    b.cycle()
+    b.inp.move = False
+    b.cycle()
+    b.inp.move = True
+    b.cycle()
+    assert b.out.error_id == ScaraError.INVALID_MOVE
+
+
 def test_a_move_ends_at_its_target_with_done():
     b = make_block()
     b.inp.execute = True

@@ -15,7 +15,7 @@ import importlib
 import json
 import sys
 
-PARTS = ("protocol", "emulator", "tuner", "session", "cyclic", "ident")
+PARTS = ("protocol", "emulator", "tuner", "session", "cyclic", "ident", "scara")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
