@@ -40,7 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     # run() checks the node id's range, so that 0 or 128 is one line as every other bad value
     add_bus_arguments(p, required=True, node_id_type=int)
     p.add_argument("--plant", type=Path, default=None, metavar="FILE",
-                   help="plant TOML file (default: the built-in default plant)")
+                   help="plant TOML file (default: the built-in default plant); a file with "
+                        "[model] kind = \"scara\" serves the multi-axis SCARA machine, one "
+                        "node per joint with ids --node-id, --node-id + 1 "
+                        "(drive_emulator/scara_plant.toml; sync timing: one period per SYNC)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="drive parameter JSON file: read at start-up, written by 0x1010 save")
     p.add_argument("--timing", choices=TIMING_MODES, default="realtime",
@@ -55,9 +58,63 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def run_machine(args: argparse.Namespace, text: str) -> int:
+    """A ``[model] kind = "scara"`` plant: the multi-axis machine, one node per joint: node ids
+    --node-id, --node-id + 1, ... (--params and --modbus do not apply); sync timing."""
+    import dataclasses
+
+    from drive_emulator.machine import MachineEmulator
+    from drive_emulator.scara import ScaraPlantError, scara_plant_from_text
+
+    try:
+        plant = scara_plant_from_text(text, str(args.plant))
+        base = check_node_id(args.node_id)
+        if base + len(plant.joints) - 1 > 127:
+            raise UserError(f"--node-id {base}: the {len(plant.joints)} nodes need ids up to "
+                            f"{base + len(plant.joints) - 1} > 127")
+        plant = dataclasses.replace(plant, joints=tuple(
+            dataclasses.replace(j, node_id=base + k) for k, j in enumerate(plant.joints)))
+    except (ScaraPlantError, NodeIdError) as exc:
+        raise UserError(str(exc)) from None
+    if args.modbus is not None or args.params is not None:
+        raise UserError("--modbus and --params are for a single drive, not a SCARA machine")
+    bus = open_bus(args)
+    try:
+        emulator = MachineEmulator(bus, plant)
+        stop = threading.Event()
+        previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            emulator.start()
+            ids = ", ".join(str(n) for n in plant.node_ids)
+            print(f"servotune emulate: SCARA machine, nodes {ids} on {args.interface}:"
+                  f"{args.channel}, one mechanism stepped per SYNC (Ctrl-C to stop)", flush=True)
+            while not stop.wait(0.2):
+                if not emulator.running:
+                    break
+            emulator.stop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    finally:
+        bus.shutdown()
+    if not stop.is_set():
+        raise JobError("the machine loop ended unexpectedly")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from drive_emulator.device import DeviceConfigError, DriveEmulator
     from drive_emulator.plant import Plant
+    from drive_emulator.scara import is_scara_plant_text
+
+    if args.plant is not None:
+        try:
+            text = args.plant.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise UserError(f"{args.plant}: cannot read: {exc.strerror}") from None
+        if is_scara_plant_text(text):
+            return run_machine(args, text)
 
     try:
         node_id = check_node_id(args.node_id)
