@@ -50,6 +50,21 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=1,
                    help="emulator noise seed; for --scenario scara the seed of the random "
                         "estimation reference (default: 1)")
+    g = p.add_argument_group("scenario scara over a bus")
+    g.add_argument("--scara-bus", choices=("none", "virtual", "external"), default="none",
+                   help="none: the machine in this process, no bus; virtual: the multi-node "
+                        "emulator on a python-can virtual bus in this process, streamed by the "
+                        "multi-axis master in lockstep; external: an emulator in another "
+                        "process (servotune emulate --plant drive_emulator/scara_plant.toml) on "
+                        "--interface/--channel (default: %(default)s)")
+    g.add_argument("--interface", help="python-can interface for --scara-bus external")
+    g.add_argument("--channel", help="channel for --scara-bus external, e.g. vcan0")
+    g.add_argument("--node-id", type=int, default=None,
+                   help="first joint's node id for --scara-bus external (the emulator's "
+                        "--node-id; default: the plant file's ids)")
+    g.add_argument("--timing", choices=("lockstep", "periodic"), default="lockstep",
+                   help="--scara-bus external: lockstep (SYNC after every answer) or periodic "
+                        "(SYNC on the wall clock every 2 ms) (default: %(default)s)")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
@@ -237,14 +252,27 @@ def run_scara(args) -> int:
         if not quiet:
             print(f"[scara] {line}", file=sys.stderr, flush=True)
 
+    from tools.master.multi import MultiMasterError
+
+    if args.scara_bus == "external" and not (args.interface and args.channel):
+        raise UserError("--scara-bus external needs --interface and --channel")
     try:
-        doc = run_demo(args.plant, args.seed, out, progress=progress)
+        doc = run_demo(args.plant, args.seed, out, progress=progress, bus_mode=args.scara_bus,
+                       interface=args.interface, channel=args.channel, node_id=args.node_id,
+                       lockstep=args.timing == "lockstep")
     except ScaraPlantError as exc:
         raise UserError(str(exc)) from None
+    except MultiMasterError as exc:
+        raise JobError(f"scenario scara: {exc}") from None
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
         print("\n".join(summary_lines(doc)))
+        if "bus" in doc:
+            b = doc["bus"]
+            print(f"\nover {b['interface']} ({b['timing']}): {b['syncs']} SYNCs at "
+                  f"{b['sync_rate_hz']:.0f} Hz, TPDOs lost {b['tpdo_lost']}, late "
+                  f"{b['tpdo_late']}, RPDOs late {b['rpdo_late']}")
         print(f"\nplots and scara.json: {out}")
     if doc["failures"]:
         raise JobError("scenario scara: " + "; ".join(doc["failures"]))

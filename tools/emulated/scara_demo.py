@@ -10,6 +10,7 @@ the identifiable phi's within 10 %).
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -26,10 +27,10 @@ PHI_TOLERANCE = 0.10
 
 
 def scara_document(plant: ScaraPlant, seed: int, cfg: ExperimentConfig | None = None,
-                   progress=None) -> tuple[dict, dict]:
+                   progress=None, transport=None) -> tuple[dict, dict]:
     """(the JSON document, the recorded series) of one run."""
     t0 = time.perf_counter()
-    res = run_experiment(plant, cfg, seed=seed, progress=progress)
+    res = run_experiment(plant, cfg, seed=seed, progress=progress, transport=transport)
     doc = {
         "scenario": "scara",
         "seed": seed,
@@ -121,10 +122,75 @@ def write_plots(series: dict, out: Path) -> list[str]:
     return files
 
 
+def _counts(plant: ScaraPlant):
+    kc = tuple(j.encoder_counts_per_rev * j.gear_ratio / (2 * math.pi) for j in plant.joints)
+    ka = tuple(j.arm_encoder_counts_per_rev / (2 * math.pi) for j in plant.joints)
+    return kc, ka
+
+
+def run_over_bus(plant: ScaraPlant, seed: int, cfg, progress, bus, lockstep: bool,
+                 desc: str) -> tuple[dict, dict]:
+    """The experiment through the multi-axis master on ``bus`` (the machine's nodes answer
+    there: an emulator in this process or another)."""
+    from tools.master.multi import MultiCspMaster, ScaraBusTransport
+
+    master = MultiCspMaster(bus, plant.node_ids, cfg.period_s if cfg else 0.002,
+                            lockstep=lockstep, interface_desc=desc)
+    try:
+        master.setup()
+        kc, ka = _counts(plant)
+        transport = ScaraBusTransport(master, kc, ka)
+        doc, series = scara_document(plant, seed, cfg, progress=progress, transport=transport)
+        doc["bus"] = {"interface": desc, "timing": "lockstep" if lockstep else "periodic",
+                      **master.stats.as_dict()}
+    finally:
+        master.close()
+    return doc, series
+
+
 def run_demo(plant_path: Path | None, seed: int, out: Path, cfg: ExperimentConfig | None = None,
-             progress=None) -> dict:
+             progress=None, bus_mode: str = "none", interface: str | None = None,
+             channel: str | None = None, node_id: int | None = None,
+             lockstep: bool = True) -> dict:
+    """``bus_mode``: "none" (the machine in this process, no bus), "virtual" (the machine
+    emulator on a python-can virtual bus in this process, the master in lockstep), "external"
+    (an emulator in another process on ``interface``:``channel``, nodes from ``node_id``)."""
     plant = load_scara_plant(plant_path)
-    doc, series = scara_document(plant, seed, cfg, progress=progress)
+    cfg = cfg or ExperimentConfig()
+    if bus_mode == "none":
+        doc, series = scara_document(plant, seed, cfg, progress=progress)
+    elif bus_mode == "virtual":
+        import uuid
+
+        import can
+
+        from drive_emulator.machine import MachineEmulator
+
+        ch = f"servotune-scara-{uuid.uuid4().hex[:8]}"
+        drive_bus = can.Bus(interface="virtual", channel=ch)
+        master_bus = can.Bus(interface="virtual", channel=ch)
+        emulator = MachineEmulator(drive_bus, plant).start()
+        try:
+            doc, series = run_over_bus(plant, seed, cfg, progress, master_bus, True,
+                                       f"virtual:{ch}")
+        finally:
+            emulator.stop()
+            master_bus.shutdown()
+            drive_bus.shutdown()
+    else:
+        import dataclasses
+
+        import can
+
+        if node_id is not None:
+            plant = dataclasses.replace(plant, joints=tuple(
+                dataclasses.replace(j, node_id=node_id + k) for k, j in enumerate(plant.joints)))
+        bus = can.Bus(interface=interface, channel=channel)
+        try:
+            doc, series = run_over_bus(plant, seed, cfg, progress, bus, lockstep,
+                                       f"{interface}:{channel}")
+        finally:
+            bus.shutdown()
     out.mkdir(parents=True, exist_ok=True)
     doc["files"] = write_plots(series, out)
     path = out / "scara.json"

@@ -25,7 +25,7 @@ import numpy as np
 
 from drive_emulator.scara import ScaraMachine, ScaraPlant
 from firmware_py.scara_comp import (N_PHI, PHI_NAMES, ScaraCompConfig, ScaraCompensator,
-                                    phi_from_physical)
+                                    ScaraState, phi_from_physical)
 from tools.model.scara_ref import ideal_motor_angle, move_reference
 
 __all__ = ["ExperimentConfig", "run_experiment", "catalogue_phi", "servo_constants"]
@@ -71,47 +71,71 @@ def true_phi(plant: ScaraPlant) -> tuple[float, ...]:
     return phi_from_physical(t["M12"], t["m11"], t["m12"], t["b1"], t["b2"], t["KS1"], t["KS2"])
 
 
-class _Rig:
-    """Machine + block + recording, one SYNC per ``sync()``."""
+class InProcess:
+    """The machine in this process: one SYNC = one ``step_sync`` (set-point lead 1 cycle)."""
 
-    def __init__(self, plant: ScaraPlant, cfg: ExperimentConfig, start_rad, compensate: bool):
+    lead_cycles = 1
+
+    def __init__(self, plant: ScaraPlant, start_rad, period_s: float) -> None:
+        self.machine = ScaraMachine(plant, initial_rad=start_rad)
+        self.period_s = period_s
+
+    def sample(self):
+        return self.machine.motor_rad(), self.machine.arm_rad()
+
+    def send(self, u) -> None:
+        self.machine.step_sync(u, self.period_s)
+
+    @property
+    def time_s(self) -> float:
+        return self.machine.time_s
+
+
+class _Rig:
+    """Transport + block + recording, one SYNC per ``sync()``."""
+
+    def __init__(self, plant: ScaraPlant, cfg: ExperimentConfig, transport):
         self.plant = plant
         self.cfg = cfg
-        self.machine = ScaraMachine(plant, initial_rad=start_rad)
+        self.transport = transport
         jm, dm, kp = servo_constants(plant)
         self.block = ScaraCompensator(ScaraCompConfig(
             period_s=cfg.period_s, jm_arm_kgm2=jm, dm_arm_nm_s_per_rad=dm,
-            kp_arm_nm_per_rad=kp, phi_catalogue=catalogue_phi(cfg)))
-        self.compensate = compensate
+            kp_arm_nm_per_rad=kp, phi_catalogue=catalogue_phi(cfg),
+            lead_cycles=transport.lead_cycles))
+        self.compensate = False
         self.rec: list[tuple] = []
         self.recording = False
+        self.k = 0
         b = self.block
         b.inp.execute = True
         self._feed()
         b.cycle()
+        self.transport.send((b.out.ref1_rad, b.out.ref2_rad))
 
     def _feed(self):
-        p = self.machine.motor_rad()
+        p, q = self.transport.sample()
         self.block.inp.act1_rad = p[0]
         self.block.inp.act2_rad = p[1]
+        return p, q
 
     def sync(self):
         b = self.block
-        self._feed()
+        p, q = self._feed()
         b.cycle()
         if b.out.error:
             raise RuntimeError(f"compensation block error {b.out.error_id.name}")
         o = b.out
         if self.recording:
-            p = self.machine.motor_rad()
-            q = self.machine.arm_rad()
-            self.rec.append((self.machine.time_s, o.qd1_rad, o.qd2_rad, p[0], p[1], q[0], q[1]))
+            self.rec.append((self.k * self.cfg.period_s, o.qd1_rad, o.qd2_rad, p[0], p[1],
+                             q[0], q[1]))
+        self.k += 1
         if self.compensate:
             u = (o.u1_rad, o.u2_rad)
         else:
             # PD alone: the arm reference is the set-point (at the same lead as u)
             u = (o.ref1_rad, o.ref2_rad)
-        self.machine.step_sync(u, self.cfg.period_s)
+        self.transport.send(u)
 
     def move(self, target_rad, T, T1, dwell_s):
         b = self.block
@@ -120,9 +144,11 @@ class _Rig:
         b.inp.accel_time_s = T1
         b.inp.move = True
         n = int(round((T + dwell_s) / self.cfg.period_s))
-        for k in range(n):
+        k = 0
+        while k < n or b.state == ScaraState.MOVE:     # the move's lead cycles at least
             self.sync()
             b.inp.move = False
+            k += 1
 
 
 def identifiability(block: ScaraCompensator) -> np.ndarray:
@@ -149,7 +175,7 @@ def identifiability(block: ScaraCompensator) -> np.ndarray:
 
 def _metrics(rec, plant, cfg, start_rad, goal_rad, t0):
     a = np.array(rec)
-    t = a[:, 0] - t0
+    t = a[:, 0] - t0 - cfg.period_s * 0
     truth = plant.true_parameters()
     ref1 = move_reference(t, start_rad[0], goal_rad[0], cfg.move_time_s, cfg.accel_time_s)
     ref2 = move_reference(t, start_rad[1], goal_rad[1], cfg.move_time_s, cfg.accel_time_s)
@@ -192,51 +218,60 @@ def _random_moves(rng, cfg: ExperimentConfig, duration_s: float):
 
 
 def run_experiment(plant: ScaraPlant, cfg: ExperimentConfig | None = None,
-                   seed: int | None = None, progress=None) -> dict:
+                   seed: int | None = None, progress=None, transport=None) -> dict:
+    """The whole experiment on one machine: ``transport`` is the in-process machine (default,
+    started at the 30 deg start point) or a bus transport (``tools.master.scara_bus``)."""
     cfg = cfg or ExperimentConfig()
     seed = plant.seed if seed is None else seed
     rng = np.random.default_rng(seed)
     start = tuple(d * DEG for d in cfg.start_deg)
     goal = tuple(d * DEG for d in cfg.goal_deg)
     T, T1 = cfg.move_time_s, cfg.accel_time_s
+    if transport is None:
+        transport = InProcess(plant, start, cfg.period_s)
+    rig = _Rig(plant, cfg, transport)
+    b = rig.block
     result: dict = {}
-    # 1. PD alone
-    pd = _Rig(plant, cfg, start, compensate=False)
-    pd.recording = True
-    t0 = pd.machine.time_s
-    pd.move(goal, T, T1, cfg.dwell_s)
-    pd_metrics, pd_series = _metrics(pd.rec, plant, cfg, start, goal, t0)
+    # 1. PD alone: to the start point, settle, the measured move
+    rig.move(start, 1.0, 0.3, 0.5)
+    rig.recording = True
+    t0 = rig.k * cfg.period_s
+    rig.move(goal, T, T1, cfg.dwell_s)
+    rig.recording = False
+    pd_metrics, pd_series = _metrics(rig.rec, plant, cfg, start, goal, t0)
+    if progress:
+        progress("PD servo alone: measured move done")
     # 2. adaptive: random reference with estimation
-    ad = _Rig(plant, cfg, start, compensate=True)
-    b = ad.block
+    rig.rec = []
+    rig.compensate = True
     b.inp.estimate = True
     elapsed = 0.0
-    cur = start
+    cur = goal
     for tgt, alpha, a_max, dwell in _random_moves(rng, cfg, cfg.estimate_s):
         if elapsed >= cfg.estimate_s:
             break
         dist = max(abs(tgt[0] - cur[0]), abs(tgt[1] - cur[1]), 1e-3)
         Tm = math.sqrt(140.0 / 64.0 * dist / (alpha * (1 - alpha) * a_max))
         Tm = max(Tm, 0.1)
-        ad.move(tgt, Tm, alpha * Tm, dwell)
+        rig.move(tgt, Tm, alpha * Tm, dwell)
         elapsed += Tm + dwell
         cur = tgt
     if progress:
         progress(f"estimated on {elapsed:.1f} s of random reference")
-    ad.move(start, 1.0, 0.3, 0.5)
-    # refinement on repeated steps with the gain reset
+    rig.move(start, 1.0, 0.3, 0.5)
+    # refinement on repeated steps with the larger gain
     b.inp.reset_gain = True
-    ad.sync()
+    rig.sync()
     b.inp.reset_gain = False
     for _ in range(cfg.refine_steps):
-        ad.move(goal, T, T1, 0.6)
-        ad.move(start, T, T1, 0.6)
+        rig.move(goal, T, T1, 0.6)
+        rig.move(start, T, T1, 0.6)
     b.inp.estimate = False
-    ad.move(start, T, T1, 0.5)         # settle at the start
-    ad.recording = True
-    t0 = ad.machine.time_s
-    ad.move(goal, T, T1, cfg.dwell_s)
-    ad_metrics, ad_series = _metrics(ad.rec, plant, cfg, start, goal, t0)
+    rig.move(start, T, T1, 0.5)         # settle at the start
+    rig.recording = True
+    t0 = rig.k * cfg.period_s
+    rig.move(goal, T, T1, cfg.dwell_s)
+    ad_metrics, ad_series = _metrics(rig.rec, plant, cfg, start, goal, t0)
     phi_true = true_phi(plant)
     rel_std = identifiability(b)
     result["joints"] = [{"joint": j + 1, "pd": pd_metrics[j], "adaptive": ad_metrics[j]}
@@ -247,5 +282,5 @@ def run_experiment(plant: ScaraPlant, cfg: ExperimentConfig | None = None,
                       "catalogue": catalogue_phi(cfg)[k]} for k in range(N_PHI)]
     result["series"] = {"pd": pd_series, "adaptive": ad_series}
     result["updates"] = b.out.updates
-    result["simulated_s"] = pd.machine.time_s + ad.machine.time_s
+    result["simulated_s"] = rig.k * cfg.period_s
     return result
