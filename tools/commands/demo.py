@@ -65,6 +65,12 @@ def register(sub) -> None:
     g.add_argument("--timing", choices=("lockstep", "periodic"), default="lockstep",
                    help="--scara-bus external: lockstep (SYNC after every answer) or periodic "
                         "(SYNC on the wall clock every 2 ms) (default: %(default)s)")
+    g.add_argument("--estimate-s", type=float, default=30.0,
+                   help="scenario scara: seconds of random reference for the estimation "
+                        "(the paper: 30) (default: %(default)s)")
+    g.add_argument("--refine-steps", type=int, default=6,
+                   help="scenario scara: 30 -> 0 -> 30 deg step pairs of refinement "
+                        "(default: %(default)s)")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
@@ -254,10 +260,15 @@ def run_scara(args) -> int:
 
     from tools.master.multi import MultiMasterError
 
+    from tools.emulated.scara_run import ExperimentConfig
+
     if args.scara_bus == "external" and not (args.interface and args.channel):
         raise UserError("--scara-bus external needs --interface and --channel")
+    if not (0.0 <= args.estimate_s <= 3600.0) or not (0 <= args.refine_steps <= 1000):
+        raise UserError("--estimate-s must be 0..3600 s and --refine-steps 0..1000")
+    cfg = ExperimentConfig(estimate_s=args.estimate_s, refine_steps=args.refine_steps)
     try:
-        doc = run_demo(args.plant, args.seed, out, progress=progress, bus_mode=args.scara_bus,
+        doc = run_demo(args.plant, args.seed, out, cfg, progress=progress, bus_mode=args.scara_bus,
                        interface=args.interface, channel=args.channel, node_id=args.node_id,
                        lockstep=args.timing == "lockstep")
     except ScaraPlantError as exc:
