@@ -227,7 +227,7 @@ def scara_plant_from_text(text: str, source: str = "<text>") -> ScaraPlant:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScaraPlantError(f"{source}: not TOML: {exc}") from None
+        raise ScaraPlantError(f"not valid TOML: {exc}") from None
     allowed = {"model", "arm", "joint1", "joint2", "drive", "disturbance"}
     for key in data:
         if key not in allowed:
@@ -263,7 +263,10 @@ def load_scara_plant(path: Path | None = None) -> ScaraPlant:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScaraPlantError(f"{p}: cannot read: {exc.strerror}") from None
-    return scara_plant_from_text(text, str(p))
+    try:
+        return scara_plant_from_text(text, str(p))
+    except ScaraPlantError as exc:
+        raise ScaraPlantError(f"{p}: {exc}") from None
 
 
 def is_scara_plant_text(text: str) -> bool:

@@ -67,7 +67,10 @@ def run_machine(args: argparse.Namespace, text: str) -> int:
     from drive_emulator.scara import ScaraPlantError, scara_plant_from_text
 
     try:
-        plant = scara_plant_from_text(text, str(args.plant))
+        try:
+            plant = scara_plant_from_text(text, str(args.plant))
+        except ScaraPlantError as exc:
+            raise UserError(f"{args.plant}: {exc}") from None
         base = check_node_id(args.node_id)
         if base + len(plant.joints) - 1 > 127:
             raise UserError(f"--node-id {base}: the {len(plant.joints)} nodes need ids up to "
