@@ -81,6 +81,7 @@ __all__ = ["ScaraCompConfig", "ScaraCompIn", "ScaraCompOut", "ScaraState", "Scar
 PHI_NAMES = ("M12/KS1", "m11/KS1", "m12/KS1", "b1/KS1", "M12_1", "m11_1", "m12_1", "b1_1",
              "M12/KS2", "m12/KS2", "b2/KS2", "M12_2", "m12_2", "b2_2")
 N_PHI = 14
+_PSI_STEP = 0.05       # largest change of a physical parameter per Gauss-Newton step (relative)
 N1 = 8
 N2 = 6
 
@@ -614,13 +615,23 @@ class ScaraCompensator:
         r = self._r
         Pr = self._Pr
         np.dot(P, r, out=Pr)
-        den = rvar + float(np.dot(r, Pr))
+        rpr = float(np.dot(r, Pr))
+        if not (rpr >= 0.0):
+            # P lost its positive definiteness (round-off after very informative rows):
+            # start the covariance again from the prior, keep the estimate
+            self._reset_covariance(1.0)
+            np.dot(P, r, out=Pr)
+            rpr = float(np.dot(r, Pr))
+        den = rvar + rpr
         err = y_meas - float(np.dot(r, self._theta))
         g = err / den
         self._theta += Pr * g
         np.outer(Pr, Pr, out=self._tmp)
         self._tmp *= 1.0 / den
         P -= self._tmp
+        # keep P symmetric (the rank-one downdate drifts in round-off)
+        np.add(P, P.T, out=self._tmp)
+        np.multiply(self._tmp, 0.5, out=P)
 
     def _data_row(self, g, base: int, y_meas: float) -> float:
         r = self._r
@@ -641,7 +652,8 @@ class ScaraCompensator:
         """The constraints of eq. 9 with lambda -> infinity (the limit of the penalty method):
         the phi's nearest the data's estimate, in the data's information metric, among those of
         the form of Table 1. psi = (M12, m11, m12, b1, b2, 1/KS1, 1/KS2) relative to the
-        catalogue; two Gauss-Newton steps per update from the previous psi."""
+        catalogue; two Gauss-Newton steps per update from the previous psi, each limited to a
+        relative change of _PSI_STEP per parameter (a trust region)."""
         psi = self._psi
         J = self._J
         th = self._phi_c
@@ -696,9 +708,17 @@ class ScaraCompensator:
                 self._g7[k] += mu * (psi[k] - self._psi_prior[k])
             if not _solve_spd7(W, self._g7, self._L):
                 return
+            # a trust region: no parameter moves more than _PSI_STEP (relative) per step, so
+            # that a direction the data barely see cannot throw the products far
+            big = 0.0
             for k in range(7):
-                v = psi[k] - self._g7[k]
-                psi[k] = v if v > self.config.rel_min else self.config.rel_min
+                a = abs(self._g7[k])
+                if a > big:
+                    big = a
+            scale = 1.0 if big <= _PSI_STEP else _PSI_STEP / big
+            for k in range(7):
+                psi[k] = psi[k] - scale * self._g7[k]
+            self._clamp_psi()
         # th holds phi(psi) of the last step's start: refresh with the final psi
         m_, i_, k_, b1_, b2_, c1_, c2_ = psi[0], psi[1], psi[2], psi[3], psi[4], psi[5], psi[6]
         th[0] = m_ * c1_
@@ -714,13 +734,12 @@ class ScaraCompensator:
         th[10] = b2_ * c2_
         th[13] = b2_
 
-    def _clamp(self) -> bool:
-        """Bound theta to [rel_min, rel_max] (NaN becomes rel_max, then caught as a
-        non-finite P); True when a bound was hit."""
+    def _clamp_psi(self) -> bool:
+        """Bound psi to [rel_min, rel_max] (NaN becomes rel_max); True when a bound was hit."""
         c = self.config
-        th = self._theta
+        th = self._psi
         sat = False
-        for k in range(N_PHI):
+        for k in range(7):
             v = th[k]
             if not (v >= c.rel_min):
                 th[k] = c.rel_min if v == v else c.rel_max
@@ -809,8 +828,12 @@ class ScaraCompensator:
         self.info *= self.config.forgetting
         o.eps1 = self._data_row(f2, 2, f2[0])
         o.eps2 = self._data_row(f2, 16, f2[1])
-        sat = self._clamp()
+        # the data's own estimate is left unbounded (clamping it would make the RLS inconsistent
+        # with its covariance); the bounds apply to the constrained estimate psi
+        if not _finite(float(self._theta.sum())):
+            return False
         self._project()
+        sat = self._clamp_psi()
         th = self._phi_c
         if not (_finite(float(self._P.trace())) and _finite(float(th.sum()))):
             return False
