@@ -11,8 +11,10 @@ standard reconfiguration (COB-ID invalid, count 0, entries, count, type 1, COB-I
 Timing:
 
 =========  ================================================================================
-lockstep   (an emulator in sync timing) send SYNC, wait for every node's TPDO answering it,
-           compute, send the RPDOs, next SYNC: reproducible, as fast as the bus and the drives.
+lockstep   (an emulator in sync timing) send SYNC, wait for every node's TPDO answering it
+           (up to ``tpdo_timeout_s``, 5 s: an emulator on a loaded host or in the slow VM can
+           take a second for a period), compute, send the RPDOs, next SYNC: reproducible, as fast
+           as the bus and the drives.
 periodic   (vcan, a real bus) SYNC on the wall clock every ``period_s`` (a fixed schedule, no
            drift); the TPDOs are awaited until ``tpdo_deadline_frac`` of the period; a node's
            TPDO missing then is counted lost (its last sample is reused), one arriving later is
@@ -76,7 +78,7 @@ class MultiStats:
 
 class MultiCspMaster:
     def __init__(self, bus: can.BusABC, node_ids, period_s: float = 0.002, *,
-                 lockstep: bool = True, arm_scale: bool = True, tpdo_timeout_s: float = 1.0,
+                 lockstep: bool = True, arm_scale: bool = True, tpdo_timeout_s: float = 5.0,
                  tpdo_deadline_frac: float = 0.8, sdo_timeout_s: float = 0.5,
                  lost_after_cycles: int = 3, interface_desc: str = "") -> None:
         try:
