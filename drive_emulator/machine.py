@@ -119,17 +119,35 @@ class MachineEmulator:
     ``handle(msg)`` from your own loop). The bus is not closed."""
 
     def __init__(self, bus: can.BusABC, plant: ScaraPlant | None = None,
-                 initial_rad: tuple[float, ...] | None = None) -> None:
-        self.plant = ScaraPlant() if plant is None else plant
-        self.plant.validate()
+                 initial_rad: tuple[float, ...] | None = None, machine=None) -> None:
+        """``machine``: any mechanism of the contract above, already built (a delta robot);
+        then ``plant`` is its ``machine.plant`` and the start targets are its motor angles.
+        Without it a ``ScaraMachine`` of ``plant`` (default: the built-in SCARA) at
+        ``initial_rad`` (default 0)."""
         self.bus = bus
-        init = tuple(initial_rad) if initial_rad is not None else (0.0,) * len(self.plant.joints)
-        self.machine = ScaraMachine(self.plant, initial_rad=init)
+        if machine is not None:
+            self.machine = machine
+            self.plant = machine.plant
+        else:
+            self.plant = ScaraPlant() if plant is None else plant
+            self.plant.validate()
+            init = (tuple(initial_rad) if initial_rad is not None
+                    else (0.0,) * len(self.plant.joints))
+            self.machine = ScaraMachine(self.plant, initial_rad=init)
+        if len(self.plant.joints) != self.machine.n_axes:
+            raise DeviceConfigError(f"{self.machine.n_axes} axes but {len(self.plant.joints)} "
+                                    "joints in the plant")
+        ids = [jp.node_id for jp in self.plant.joints]
+        if len(set(ids)) != len(ids):
+            raise DeviceConfigError(f"node ids must differ (got {ids})")
         self.nodes: dict[int, _Node] = {}
         for j, jp in enumerate(self.plant.joints):
             cpr = jp.encoder_counts_per_rev * jp.gear_ratio / (2 * math.pi)
             self.nodes[jp.node_id] = _Node(jp.node_id, j, cpr)
-        self._targets = list(init)
+        counts = self.machine.motor_counts()
+        self._targets = [0.0] * len(self.nodes)
+        for n in self.nodes.values():
+            self._targets[n.axis] = counts[n.axis] / n.counts_per_rad
         self.counters = MachineCounters()
         self._lock = threading.RLock()
         self._stop = threading.Event()

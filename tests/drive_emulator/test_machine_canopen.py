@@ -106,3 +106,28 @@ def test_one_sync_moves_the_shared_mechanism_and_both_tpdos_answer(machine_net):
     assert arm2_peak > 100                 # joint 2 was pushed by joint 1's motion
     true_counts = emulator.machine.motor_counts()
     assert abs(true_counts[0] - motor1) < 0.01 * goal1
+
+
+def test_a_machine_built_outside_plugs_in_and_holds_its_start():
+    """MachineEmulator(machine=...) serves any mechanism of the contract (here a ScaraMachine
+    started away from 0): the nodes' targets start at its motor angles, so SYNCs without RPDOs
+    keep it still, and 0x6064 is its encoder."""
+    from drive_emulator.scara import ScaraMachine
+
+    plant = ScaraPlant()
+    mech = ScaraMachine(plant, initial_rad=(0.4, -0.7))
+    channel = f"h6-machine-{uuid.uuid4().hex[:8]}"
+    drive_bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        emulator = MachineEmulator(drive_bus, machine=mech)
+        start = mech.motor_counts()
+        for _ in range(200):
+            emulator.handle(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
+        assert emulator.counters.syncs == 200
+        after = mech.motor_counts()
+        for j in range(2):
+            assert abs(after[j] - start[j]) <= 2
+            assert emulator.nodes[plant.joints[j].node_id].od.get(0x6064) == after[j]
+        assert mech.arm_rad()[1] == pytest.approx(-0.7, abs=1e-6)
+    finally:
+        drive_bus.shutdown()
