@@ -36,7 +36,7 @@ from protocol.cia402 import Cia402State, OpMode, add_cia402_objects, next_state,
 from protocol.cobid import sdo_rx_cobid, sdo_tx_cobid
 from protocol.errors import FrameError
 from protocol.machine import ARM_POSITION_INDEX
-from protocol.nmt import NmtSlave, NmtState
+from protocol.nmt import NmtSlave
 from protocol.od import Access, DataType, ObjectDictionary, OdEntry
 from protocol.pdo import PdoScheduler, add_pdo_objects, set_default_mapping
 from protocol.sdo import SdoServer

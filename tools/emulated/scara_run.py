@@ -175,7 +175,7 @@ def identifiability(block: ScaraCompensator) -> np.ndarray:
 
 def _metrics(rec, plant, cfg, start_rad, goal_rad, t0):
     a = np.array(rec)
-    t = a[:, 0] - t0 - cfg.period_s * 0
+    t = a[:, 0] - t0
     truth = plant.true_parameters()
     ref1 = move_reference(t, start_rad[0], goal_rad[0], cfg.move_time_s, cfg.accel_time_s)
     ref2 = move_reference(t, start_rad[1], goal_rad[1], cfg.move_time_s, cfg.accel_time_s)
