@@ -3,7 +3,7 @@
 
 The master streams both nodes at one SYNC in lockstep (the guest runs Python ~25 times slower
 than a host: a 2 ms wall-clock schedule is not what this stage can judge); a short estimation
-(4 s of random reference, one refinement pair) keeps the run within minutes. The truth is the
+(2 s of random reference, no refinement: about 5,000 SYNCs) keeps the run near 8 minutes. The truth is the
 plant file both processes read; the master sees only the bus.
 """
 
@@ -36,7 +36,7 @@ def test_scara_demo_against_the_machine_emulator_in_two_processes(tmp_path):
         demo = peers.start("demo", servotune_argv(
             "demo", "--scenario", "scara", "--scara-bus", "external", "--interface", "socketcan",
             "--channel", CHANNEL, "--node-id", str(NODE), "--timing", "lockstep",
-            "--estimate-s", "4", "--refine-steps", "1", "--plant", plant, "--out", str(out),
+            "--estimate-s", "2", "--refine-steps", "0", "--plant", plant, "--out", str(out),
             "--json"))
         rc = demo.wait(timeout_s=SERVOTUNE_START_S + RUN_S)
         assert machine.running(), "the machine emulator ended during the run"
@@ -44,7 +44,7 @@ def test_scara_demo_against_the_machine_emulator_in_two_processes(tmp_path):
         peers.stop_all()
     doc = json.loads((out / "scara" / "scara.json").read_text())
     assert doc["bus"]["timing"] == "lockstep"
-    assert doc["bus"]["tpdo_lost"] == 0 and doc["bus"]["syncs"] > 3000
+    assert doc["bus"]["tpdo_lost"] == 0 and doc["bus"]["syncs"] > 4000
     for j in doc["joints"]:
         # even a short estimation beats the PD servo alone by far on tracking
         assert j["adaptive"]["tracking_rms_deg"] < 0.5 * j["pd"]["tracking_rms_deg"], j
