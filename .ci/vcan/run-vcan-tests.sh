@@ -20,7 +20,7 @@
 #                          KVM only if the probe reached its command. With kvm or after a
 #                          good probe, a KVM run that ends without reaching the tests is run
 #                          again with tcg (one that hangs runs into the timeout instead).
-#   SERVOTUNE_VM_TIMEOUT_S bound on one VM run (default 1800 s: the SCARA test alone takes 8-12 min).
+#   SERVOTUNE_VM_TIMEOUT_S bound on one VM run (default 1800 s: the SCARA test alone takes 4-12 min).
 #   SERVOTUNE_VNG_VENV     where virtme-ng is installed (default .ci/vcan/.venv-vng).
 #   SERVOTUNE_VCAN_PYTEST_ARGS extra pytest arguments for the run inside the VM, split on
 #                          spaces (e.g. "-k cansend").
