@@ -16,7 +16,7 @@ import json
 import sys
 
 PARTS = ("protocol", "emulator", "tuner", "session", "cyclic", "ident", "live", "delta", "optimum",
-         "evaluate")
+         "evaluate", "scara")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

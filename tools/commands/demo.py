@@ -46,19 +46,45 @@ def register(sub) -> None:
             "tuned by a full session per scenario. Prints before/after tables and writes each "
             "session folder with its plots."),
     )
-    p.add_argument("--scenario", choices=("constant", "variable", "all", "identify"),
+    p.add_argument("--scenario", choices=("constant", "variable", "all", "identify", "scara"),
                    default="all",
                    help="constant / variable: tune the 400 W drive with the heuristic tuner "
                         "(Karakaya et al.) on that test-run program; all: both; identify: the Zhao et al. (2015) "
                         "flow on the emulated zhao drive (sweep, fit, Fibonacci tuning, "
-                        "comparison with Ziegler-Nichols and the heuristic set over CANopen) "
-                        "(default: %(default)s)")
+                        "comparison with Ziegler-Nichols and the heuristic set over CANopen); "
+                        "scara: the Kato et al. (1991) experiment on the emulated two-axis "
+                        "flexible-joint SCARA (PD servo alone vs adaptive nonlinear "
+                        "compensation, in this process) (default: %(default)s)")
     p.add_argument("--plant", type=Path,
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
-                        "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
+                        "the built-in zhao plant, drive_emulator/zhao_plant.toml; for --scenario "
+                        "scara the built-in SCARA, drive_emulator/scara_plant.toml)")
     p.add_argument("--seed", type=int, default=None,
                    help="emulator noise seed (default: the plant file's [disturbance] seed; "
-                        "the built-in plant's is 1); the report says which seed was used")
+                        "the built-in plant's is 1); the report says which seed was used; for "
+                        "--scenario scara the seed of the random estimation reference "
+                        "(default there: 1)")
+    g = p.add_argument_group("scenario scara over a bus")
+    g.add_argument("--scara-bus", choices=("none", "virtual", "external"), default="none",
+                   help="none: the machine in this process, no bus; virtual: the multi-node "
+                        "emulator on a python-can virtual bus in this process, streamed by the "
+                        "multi-axis master in lockstep; external: an emulator in another "
+                        "process (servotune emulate --plant drive_emulator/scara_plant.toml) on "
+                        "--interface/--channel (default: %(default)s)")
+    g.add_argument("--interface", help="python-can interface for --scara-bus external")
+    g.add_argument("--channel", help="channel for --scara-bus external, e.g. vcan0")
+    g.add_argument("--node-id", type=int, default=None,
+                   help="first joint's node id for --scara-bus external (the emulator's "
+                        "--node-id; default: the plant file's ids)")
+    g.add_argument("--timing", choices=("lockstep", "periodic"), default="lockstep",
+                   help="--scara-bus external: lockstep (SYNC after every answer) or periodic "
+                        "(SYNC on the wall clock every 2 ms) (default: %(default)s)")
+    g.add_argument("--estimate-s", type=float, default=30.0,
+                   help="scenario scara: seconds of random reference for the estimation "
+                        "(the paper: 30) (default: %(default)s)")
+    g.add_argument("--refine-steps", type=int, default=6,
+                   help="scenario scara: 30 -> 0 -> 30 deg step pairs of refinement "
+                        "(default: %(default)s)")
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, paper_max_windows=10, defer_interrupt=True)
@@ -246,6 +272,52 @@ def run_identify(args) -> int:
     return 0
 
 
+def run_scara(args) -> int:
+    """Kato et al. (1991) on the emulated SCARA: PD alone vs adaptive compensation."""
+    from drive_emulator.scara import ScaraPlantError
+    from tools.emulated.scara_demo import run_demo, summary_lines
+    from tools.session.runner import default_out_dir
+
+    quiet = args.quiet or args.json
+    out = (args.out or default_out_dir("demo")) / "scara"
+
+    def progress(line: str) -> None:
+        if not quiet:
+            print(f"[scara] {line}", file=sys.stderr, flush=True)
+
+    from tools.master.multi import MultiMasterError
+
+    from tools.emulated.scara_run import ExperimentConfig
+
+    if args.scara_bus == "external" and not (args.interface and args.channel):
+        raise UserError("--scara-bus external needs --interface and --channel")
+    if not (0.0 <= args.estimate_s <= 3600.0) or not (0 <= args.refine_steps <= 1000):
+        raise UserError("--estimate-s must be 0..3600 s and --refine-steps 0..1000")
+    cfg = ExperimentConfig(estimate_s=args.estimate_s, refine_steps=args.refine_steps)
+    try:
+        seed = 1 if args.seed is None else args.seed
+        doc = run_demo(args.plant, seed, out, cfg, progress=progress, bus_mode=args.scara_bus,
+                       interface=args.interface, channel=args.channel, node_id=args.node_id,
+                       lockstep=args.timing == "lockstep")
+    except ScaraPlantError as exc:
+        raise UserError(str(exc)) from None
+    except MultiMasterError as exc:
+        raise JobError(f"scenario scara: {exc}") from None
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print("\n".join(summary_lines(doc)))
+        if "bus" in doc:
+            b = doc["bus"]
+            print(f"\nover {b['interface']} ({b['timing']}): {b['syncs']} SYNCs at "
+                  f"{b['sync_rate_hz']:.0f} Hz, TPDOs lost {b['tpdo_lost']}, late "
+                  f"{b['tpdo_late']}, RPDOs late {b['rpdo_late']}")
+        print(f"\nplots and scara.json: {out}")
+    if doc["failures"]:
+        raise JobError("scenario scara: " + "; ".join(doc["failures"]))
+    return 0
+
+
 def run(args) -> int:
     from drive_emulator.plant import Plant
 
@@ -254,6 +326,8 @@ def run(args) -> int:
             raise UserError("--live shows the tuning sessions of --scenario constant, variable "
                             "or all; --scenario identify runs none")
         return run_identify(args)
+    if args.scenario == "scara":
+        return run_scara(args)
     from tools.links.base import LinkError
     from tools.session.report import summary_lines
     from tools.session.runner import default_out_dir
