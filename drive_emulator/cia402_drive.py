@@ -220,6 +220,7 @@ class Cia402Drive:
             target = od.get(0x607A) / 1000.0
             if cw & CW_RELATIVE:
                 target += gen.target
+            target = self._soft_limited(target)
             gen.move(target, od.get(0x6081) / 1000.0, od.get(0x6083) / 1000.0,
                      od.get(0x6084) / 1000.0)
             self._pp_ack = True
@@ -292,9 +293,15 @@ class Cia402Drive:
     def _operating(self, *modes: int) -> bool:
         return self.state is State.OPERATION_ENABLED and self.mode in modes
 
+    def _soft_limited(self, target_mm: float) -> float:
+        """A position target clamped to the software position limits 0x607D [mm]."""
+        od = self.dictionary
+        lo, hi = od.get((0x607D, 1)) / 1000.0, od.get((0x607D, 2)) / 1000.0
+        return min(max(target_mm, lo), hi) if lo <= hi else target_mm
+
     def on_target_position(self, value: int) -> None:
         if self._operating(MODE_CSP):
-            self.axis.set_position_target(value / 1000.0)
+            self.axis.set_position_target(self._soft_limited(value / 1000.0))
 
     def on_target_velocity(self, value: int) -> None:
         if self._operating(*_VELOCITY_MODES) and not self.halted:

@@ -83,6 +83,7 @@ from drive_emulator.param_store import (PARAM_INDICES, PARAMS_FILE_FORMAT, Param
 from drive_emulator.params import factory_raw
 from drive_emulator.plant import Plant
 from drive_emulator.programs import TestRunConfig
+from drive_emulator.variants import OBJECT_SETS, apply_object_set
 
 __all__ = ["DeviceConfigError", "DeviceCounters", "DeviceError", "DriveEmulator",
            "LOG_CAPACITY_RECORDS", "PARAMS_FILE_FORMAT", "PARAM_INDICES", "State",
@@ -114,7 +115,8 @@ class DriveEmulator:
     """An emulated 400 W servo drive speaking CANopen CiA 402 on ``bus``.
 
     ``DriveEmulator(bus, node_id=1, plant=Plant.default(), timing="sync", seed=1,
-    params_file=None, log_period_ms=100)``; ``start()`` returns at once (background thread),
+    params_file=None, log_period_ms=100, objects="native")`` (``objects``: the object set the
+    bus sees, ``drive_emulator.variants``); ``start()`` returns at once (background thread),
     ``stop()`` joins (idempotent), usable as a context manager. ``dictionary`` is the object
     dictionary, ``plant`` the truth, ``axis`` the simulated axis. The bus is not closed.
     """
@@ -122,7 +124,7 @@ class DriveEmulator:
     def __init__(self, bus: can.BusABC, node_id: int = 1, plant: Plant | None = None,
                  timing: str = "sync", seed: int | None = 1,
                  params_file: str | Path | None = None, log_period_ms: int = 100,
-                 speed: float = 1.0) -> None:
+                 speed: float = 1.0, objects: str = "native") -> None:
         try:
             self.node_id = check_node_id(node_id)
         except NodeIdError as exc:
@@ -136,6 +138,10 @@ class DriveEmulator:
         if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
                 or not 0.01 <= speed <= 1000.0:
             raise DeviceConfigError(f"speed must be 0.01..1000 x real time (got {speed!r})")
+        if objects not in OBJECT_SETS:
+            raise DeviceConfigError(f"objects must be one of {', '.join(OBJECT_SETS)} "
+                                    f"(got {objects!r})")
+        self.objects = objects
         self.bus = bus
         self.timing = timing
         self.speed = float(speed)  # realtime timing: simulated seconds per wall second
@@ -194,6 +200,12 @@ class DriveEmulator:
         writes.update({(0x1016, sub): (lambda v, s=sub: self._on_consumer_entry(s, v))
                        for sub in range(1, 5)})
         od_hooks.install(self.dictionary, self._lock, reads, writes)
+
+        def write_param(index: int, raw: int) -> None:
+            self._params.on_param_write(index, raw)
+            self.dictionary.set(index, raw)
+
+        apply_object_set(self.dictionary, self.objects, self._lock, write_param)
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> "DriveEmulator":

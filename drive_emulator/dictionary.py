@@ -203,6 +203,12 @@ def _cia402(od: ObjectDictionary) -> None:
                 pdo=True))
     od.add(_var(0x607A, "Target position", I32, RW, 0, unit=mm, scale=0.001, pdo=True,
                 description="um; PP: taken on the rising edge of controlword bit 4"))
+    od.add_record(0x607D, "Software position limit", [
+        _var(0x607D, "Min position limit", I32, RW, -(2**31), sub=1, unit=mm, scale=0.001,
+             description="um; PP and CSP targets below it are clamped to it"),
+        _var(0x607D, "Max position limit", I32, RW, 2**31 - 1, sub=2, unit=mm, scale=0.001,
+             description="um; PP and CSP targets above it are clamped to it"),
+    ])
     od.add(_var(0x6081, "Profile velocity", U32, RW, 400000, unit="mm/s", scale=0.001,
                 pdo=True))
     od.add(_var(0x6083, "Profile acceleration", U32, RW, 2000000, lo=1, unit="mm/s^2",

@@ -242,6 +242,7 @@ class ObjectDictionary:
         self._names: dict[str, tuple[int, int]] = {}
         self._readers: dict[tuple[int, int], Callable[[], object]] = {}
         self._writers: dict[tuple[int, int], list[Callable[[object], None]]] = {}
+        self._hidden: set[int] = set()
         self._lock = threading.RLock()
 
     # --- building --------------------------------------------------------------
@@ -349,6 +350,20 @@ class ObjectDictionary:
     def __len__(self) -> int:
         return len(self._entries)
 
+    def hide(self, index: int) -> None:
+        """Make object ``index`` unreachable from the bus (SDO, PDO: abort 0x06020000) while
+        the device application keeps using it through get/set (a drive variant that does not
+        show an object it still has inside)."""
+        self.object(index)
+        self._hidden.add(index)
+
+    def hidden(self, index: int) -> bool:
+        return index in self._hidden
+
+    def _remote(self, index: int, sub: int) -> None:
+        if index in self._hidden:
+            raise SdoAbortError(SdoAbortCode.NO_OBJECT, index, sub)
+
     # --- hooks -----------------------------------------------------------------
     def on_read(self, key, fn: Callable[[], object]) -> None:
         """Make ``fn()`` the live value of an entry (read by read_raw, get and PDOs)."""
@@ -444,6 +459,8 @@ class ObjectDictionary:
     def read_raw(self, index: int, sub: int) -> bytes:
         """Encoded value for an SDO upload or a TPDO; write-only -> 0x06010001."""
         k = (index, sub)
+        if self._hidden:
+            self._remote(index, sub)
         entry = self._entries.get(k)
         if entry is None:
             k = self._key(k)   # raises the abort for the missing object or sub-index
@@ -459,6 +476,7 @@ class ObjectDictionary:
 
     def check_writable(self, index: int, sub: int) -> OdEntry:
         """The entry when a remote write is allowed; RO/CONST -> 0x06010002."""
+        self._remote(index, sub)
         entry = self.entry((index, sub))
         if not entry.writable:
             raise SdoAbortError(SdoAbortCode.WRITE_READ_ONLY, index, sub)
