@@ -24,7 +24,7 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 ROOT="$(cd "$HERE/.." && pwd)"
 PY="${SERVOTUNE_WHEEL_PYTHON:-python3}"
 # The subcommands `servotune --help` must list; a missing one is a broken installation.
-EXPECTED=(demo tune emulate export eds bench identify optimize validate vcan-up)
+EXPECTED=(demo tune emulate export eds bench identify optimize validate vcan-up profile)
 
 say() { printf 'wheel stage: %s\n' "$*"; }
 die() { printf 'wheel stage: error: %s\n' "$*" >&2; exit 1; }

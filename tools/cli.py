@@ -29,6 +29,7 @@ SUBCOMMANDS = (
     "optimize",
     "validate",
     "vcan_up",
+    "profile",
 )
 
 

@@ -15,8 +15,12 @@ from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
 from tools.emulated.plantfile import load_plant
+from tools.commands.emulate import OBJECT_SETS, OBJECTS_HELP
 from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
                                  options_from_args)
+
+# the shipped profile of each object set (demo --objects without --profile)
+OBJECT_PROFILES = {"native": None, "generic": "generic.toml", "vendor-b": "vendor_b.toml"}
 
 if TYPE_CHECKING:          # annotations only; imported where used
     from drive_emulator.plant import Plant
@@ -45,6 +49,9 @@ def register(sub) -> None:
                    help="plant TOML file (default: the built-in plant; for --scenario identify "
                         "the built-in zhao plant, drive_emulator/zhao_plant.toml)")
     p.add_argument("--seed", type=int, default=1, help="emulator noise seed (default: 1)")
+    p.add_argument("--objects", choices=OBJECT_SETS, default="native",
+                   help=OBJECTS_HELP.replace("(default", "; without --profile the demo uses "
+                                             "that shipped profile (default"))
     add_session_arguments(p, "output folder, one session folder per scenario in it "
                              "(default: servotune_out/demo-<timestamp>)")
     p.set_defaults(func=run, max_windows=10, defer_interrupt=True)
@@ -59,7 +66,8 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
     channel = f"servotune-demo-{uuid.uuid4().hex[:8]}"
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
-    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed)
+    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=args.seed,
+                             objects=getattr(args, "objects", "native"))
     emulator.start()
     try:
         options = options_from_args(args, name, SCENARIOS[name])
@@ -71,6 +79,16 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile) -> dict:
         emulator.stop()
         master_bus.shutdown()
         drive_bus.shutdown()
+
+
+def shipped_profile(objects: str) -> Path | None:
+    """The profile shipped for an object set (None: the default, emulated_drive.toml)."""
+    from importlib import resources
+
+    name = OBJECT_PROFILES[objects]
+    if name is None:
+        return None
+    return Path(str(resources.files("tools.profiles").joinpath(name)))
 
 
 def _virtual_pair():
@@ -230,7 +248,7 @@ def run(args) -> int:
     from tools.session.loop import SessionError
 
     plant = load_plant(args.plant) if args.plant else Plant.default()
-    profile = load_profile(args.profile)
+    profile = load_profile(args.profile or shipped_profile(args.objects))
     out = args.out or default_out_dir("demo")
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
     for name in names:                  # every option checked before any drive starts

@@ -24,6 +24,13 @@ from tools.errors import JobError, UserError
 # the emulator (numpy, python-can): every servotune start registers this parser.
 # tests/vcan/test_cli_start.py checks that the two agree.
 TIMING_MODES = ("sync", "realtime", "free")
+# drive_emulator.variants.OBJECT_SETS, written out for the same reason (checked by a test).
+OBJECT_SETS = ("native", "generic", "vendor-b")
+OBJECTS_HELP = ("the objects the drive shows: native (its log 0x2F10, test-run programs "
+                "0x2E00, staging 0x3FFF, trace 0x2F30), generic (a plain CiA 402 drive: those "
+                "hidden), vendor-b (generic with the gains at 0x2100.. in a second maker's "
+                "units); tune generic with tools/profiles/generic.toml, vendor-b with "
+                "vendor_b.toml (default: %(default)s)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0,
                    help="realtime timing: simulated seconds per wall-clock second "
                         "(default 1 = real time; e.g. 20 for a faster test bench)")
+    p.add_argument("--objects", choices=OBJECT_SETS, default="native", help=OBJECTS_HELP)
     p.add_argument("--modbus", metavar="HOST:PORT", default=None,
                    help="also serve the drive over Modbus TCP at HOST:PORT (e.g. "
                         "127.0.0.1:5020; ':5020' binds 127.0.0.1); unit id = node id")
@@ -81,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             emulator = DriveEmulator(bus, node_id=node_id, plant=plant, timing=args.timing,
                                      seed=args.seed, params_file=args.params,
-                                     speed=args.speed)
+                                     speed=args.speed, objects=args.objects)
         except DeviceConfigError as exc:
             raise UserError(str(exc)) from None
         stop = threading.Event()
@@ -105,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
                   f"timing {args.timing}"
                   + (f" x{args.speed:g}" if args.timing == "realtime" and args.speed != 1 else "")
                   + f", seed {args.seed}"
+                  + (f", objects {args.objects}" if args.objects != "native" else "")
                   + (f", params {args.params}" if args.params else "")
                   + (f", Modbus TCP {modbus.host}:{modbus.port} unit {node_id}" if modbus else "")
                   + " (Ctrl-C to stop)", flush=True)

@@ -86,6 +86,7 @@ class DriveProfile:
     log: dict[str, int]
     test_run: dict
     tuner: dict = field(default_factory=dict)
+    master: "object | None" = None   # tools.profiles.master.MasterPath when [motion] is given
 
     @classmethod
     def default(cls) -> "DriveProfile":
@@ -144,19 +145,31 @@ class DriveProfile:
             raise ProfileError(
                 f"{origin}: unknown parameter params.{sorted(unknown)[0]} "
                 f"(known: {', '.join(LOGICAL_PARAMS)})")
-        staging = {k: need(data.get("staging", {}), k, "staging") for k in (
-            "index", "stage_subindex", "commit_subindex", "discard_subindex", "counter_subindex")}
-        log = {k: need(data.get("log", {}), k, "log") for k in (
-            "index", "read_seq_subindex", "records_subindex", "newest_subindex",
-            "oldest_subindex", "max_per_read_subindex", "period_subindex")}
-        test_run = dict(data.get("test_run", {}))
-        need(test_run, "index", "test_run")
-        need(test_run, "program_subindex", "test_run")
-        need(test_run, "mode_of_operation", "test_run")
-        programs = test_run.get("programs", {})
-        if not isinstance(programs, dict) or not programs:
-            raise ProfileError(f"{origin}: test_run.programs must name at least one program")
+        master = "motion" in data       # the master-side data path (issue 15)
+        staging: dict[str, int] = {}
+        if not master or "staging" in data:
+            staging = {k: need(data.get("staging", {}), k, "staging") for k in (
+                "index", "stage_subindex", "commit_subindex", "discard_subindex",
+                "counter_subindex")}
+        log: dict[str, int] = {}
+        test_run: dict = {}
+        if not master:
+            log = {k: need(data.get("log", {}), k, "log") for k in (
+                "index", "read_seq_subindex", "records_subindex", "newest_subindex",
+                "oldest_subindex", "max_per_read_subindex", "period_subindex")}
+            test_run = dict(data.get("test_run", {}))
+            need(test_run, "index", "test_run")
+            need(test_run, "program_subindex", "test_run")
+            need(test_run, "mode_of_operation", "test_run")
+            programs = test_run.get("programs", {})
+            if not isinstance(programs, dict) or not programs:
+                raise ProfileError(f"{origin}: test_run.programs must name at least one program")
         tuner = dict(data.get("tuner", {}))
+        master_path = None
+        if master:
+            from tools.profiles.master import MasterPath
+
+            master_path = MasterPath.from_dict(data, origin, has_staging=bool(staging))
         return cls(
             name=str(drive.get("name", origin)),
             path=origin,
@@ -166,4 +179,11 @@ class DriveProfile:
             log=log,
             test_run=test_run,
             tuner=tuner,
+            master=master_path,
         )
+
+    @property
+    def data_path(self) -> str:
+        """"drive_log": the drive logs and runs the programs (0x2F10, 0x2E00); "master": the
+        session moves the axis and samples it itself through standard objects (``master``)."""
+        return "master" if self.master is not None else "drive_log"

@@ -10,6 +10,7 @@ import can
 
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
+from tools.links.cia402 import Cia402Link
 from tools.profiles.profile import DriveProfile
 from tools.session.report import write_report
 from tools.session.loop import SessionError, SessionOptions, TuningSession
@@ -92,9 +93,11 @@ def run_canopen_session(
         if not quiet:
             print(f"[{options.name}] {line}", file=stream, flush=True)
 
-    link = CanopenLink(bus, node_id, profile, interface_desc=interface_desc, lockstep=lockstep,
-                       trace=trace, sdo_timeout_s=sdo_timeout_s,
-                       consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
+    # a profile with a master-side data path ([motion]): the link moves and samples the axis
+    link_cls = Cia402Link if profile.data_path == "master" else CanopenLink
+    link = link_cls(bus, node_id, profile, interface_desc=interface_desc, lockstep=lockstep,
+                    trace=trace, sdo_timeout_s=sdo_timeout_s,
+                    consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
     try:
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -103,6 +106,10 @@ def run_canopen_session(
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
         session = TuningSession(link, profile, options, out_dir, progress=progress)
         result = _run_and_report(session, true_inertia_ratio_pct)
+        if isinstance(link, Cia402Link):
+            result["sampling"] = link.figures()
+            if profile.master.store and result.get("status") == "converged":
+                link.store()
         return result
     finally:
         try:
