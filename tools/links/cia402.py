@@ -392,7 +392,10 @@ class Cia402Link(CanopenLink):
         else:
             self._missing_run = 0
             self._last = sample
-            self._period_vals.append(sample)
+            if self._syncs == 1:
+                self._boundary = sample      # the grid's start: the first record's boundary
+            else:
+                self._period_vals.append(sample)
         # the TPDOs answering SYNC k show the state at SYNC k - 1 (CiA 301: sampled at the
         # SYNC, sent after it): sample k - 1 ends a record when it is on the record grid
         if self._syncs > 1 and (self._syncs - 1) % self._per_record == 0:
