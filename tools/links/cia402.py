@@ -154,6 +154,7 @@ class Cia402Link(CanopenLink):
         self._record_counter = 0
         self._t_sync = 0.0
         self._hold = False
+        self._sample_ok = False
 
     # -- units ---------------------------------------------------------------------------
     def _pos_mm(self, raw: int) -> float:
@@ -381,6 +382,7 @@ class Cia402Link(CanopenLink):
         self._send(sync_cobid(), b"")
         self._syncs += 1
         sample = self._collect(t_next)
+        self._sample_ok = sample is not None
         if sample is None:
             self.lost_samples += 1
             self._missing_run += 1
@@ -409,11 +411,11 @@ class Cia402Link(CanopenLink):
         boundary = self._boundary
         complete = not self._period_lost and len(vals) == self._per_record
         self._period_lost = False
-        self._boundary = vals[-1] if complete else None
+        # the next record starts where this one ends: at this SYNC's sample, if it came
+        self._boundary = vals[-1] if self._sample_ok and vals else None
         if not complete or boundary is None:
             self._ring[seq % RECORD_CAPACITY] = None
-            if seq > 0:
-                self.lost_records += 1
+            self.lost_records += 1
             self._advance_oldest()
             return
         u = self.mp.units
