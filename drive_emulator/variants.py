@@ -26,6 +26,7 @@ import math
 import threading
 from dataclasses import dataclass
 
+from protocol.errors import SdoAbortError
 from protocol.od import Access, DataType, ObjectDictionary, OdEntry
 from protocol.vendor import (MAX_TORQUE_SPEC, PARAMETERS, LOG_INDEX, STAGING_INDEX,
                              TEST_RUN_INDEX, TRACE_INDEX)
@@ -111,7 +112,10 @@ def _add_vendor_b(od: ObjectDictionary, obj: VendorBObject, lock: threading.RLoc
 
     def write(raw: int) -> None:
         with lock:
-            write_param(obj.native, to_native(int(raw)))
+            try:
+                write_param(obj.native, to_native(int(raw)))
+            except SdoAbortError as exc:     # the abort names the object the master wrote
+                raise SdoAbortError(exc.code, obj.index, 0, exc.detail) from None
             written[0] = int(raw)
 
     od.on_read(obj.index, read)
