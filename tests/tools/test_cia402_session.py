@@ -12,8 +12,8 @@ import pytest
 
 from tests.tools.dropshim import DroppingBus
 from tools.profiles.profile import DriveProfile
-from tools.session.loop import SessionOptions
-from tools.session.runner import run_canopen_session
+from tools.links.cia402 import Cia402Link
+from tools.session.loop import SessionOptions, TuningSession
 
 PROFILES = Path(__file__).resolve().parents[2] / "tools" / "profiles"
 
@@ -24,11 +24,15 @@ def test_a_short_generic_session_counts_dropped_samples_and_tunes(emulated_drive
                        lambda msg, n: msg.arbitration_id == 0x481 and n % 53 == 7)
     options = SessionOptions(name="constant", program="constant", max_windows=2, window=60,
                              poll_s=1.0)
+    link = Cia402Link(shim, 1, DriveProfile.load(PROFILES / "generic.toml"), lockstep=True,
+                      interface_desc="virtual:shim")
     try:
-        result = run_canopen_session(shim, 1, DriveProfile.load(PROFILES / "generic.toml"),
-                                     options, tmp_path / "s", interface_desc="virtual:shim",
-                                     lockstep=True, quiet=True)
+        link.connect()
+        session = TuningSession(link, link.profile, options, tmp_path / "s")
+        result = session.run()          # the loop of every session, no report or plots here
+        result["sampling"] = link.figures()
     finally:
+        link.close()
         shim.shutdown()
     assert result["windows"] == 2 and result["before"]["samples"] == 60
     assert result["after"]["samples"] == 60
