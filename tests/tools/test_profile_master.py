@@ -88,3 +88,10 @@ def test_profile_check_names_the_object_the_drive_lacks(emulated_drive, capsys, 
     assert ("servotune profile: failed: the drive lacks object 0x3FFF:00 (parameter "
             "pos_cmd_filter)") in captured.err
     assert captured.err.count("\n") == 1
+
+
+def test_the_cli_lists_the_emulators_object_sets():
+    from drive_emulator.variants import OBJECT_SETS
+    from tools.commands import emulate
+
+    assert emulate.OBJECT_SETS == OBJECT_SETS       # written out so --help needs no emulator
