@@ -12,6 +12,7 @@ start of the cycle, so there is one cycle of computation delay as on a real driv
 4. position loop P (+ velocity feed-forward) -> velocity PI with
    Kv [N m s/rad] = 2 pi SpdGain J_motor (1 + inertia ratio setting / 100); integral time
    >= 1000 ms is integral off -> torque feed-forward -> torque command filter (first-order)
+   -> notch filters 1 and 2 (Pr2.01..2.06, drive_emulator.notch; skipped when off)
    -> limit to min(peak, 0x6072) -> current loop (first-order lag, exact);
 5. plant: exact discretisation of the two-mass spring-damper (drive_emulator.dynamics), friction,
    bumps, cogging and noise held over the step;
@@ -39,6 +40,7 @@ from protocol.vendor import TEST_RUN_MODE, supported_drive_modes
 
 from drive_emulator.dynamics import continuous_matrices, discretise
 from drive_emulator.log import LogBuffer
+from drive_emulator.notch import notch_coefficients, notch_steady_state
 from drive_emulator.params import INTEGRAL_OFF_MS, DriveParams, validate_params
 from drive_emulator.plant import Plant
 from drive_emulator.programs import StopProfile, TestRunConfig, make_program
@@ -70,6 +72,8 @@ class AxisBase:
 
     #: modes of operation (0x6060 values) this axis runs; a subclass narrows or widens it
     SUPPORTED_MODES: tuple[int, ...] = ()
+    #: the free-running capture (0x2F31) the device attaches; None = none
+    capture = None
 
     @property
     def supported_drive_modes(self) -> int:
@@ -141,17 +145,26 @@ class AxisBase:
 
     def step(self) -> None:
         """One servo cycle."""
-        self._advance(1)
+        self.run_steps(1)
 
     def run(self, seconds: float) -> None:
         """Simulate ``seconds`` (rounded to whole servo cycles)."""
-        n = int(round(seconds / self.servo_dt_s))
-        if n > 0:
-            self._advance(n)
+        self.run_steps(int(round(seconds / self.servo_dt_s)))
 
     def run_steps(self, n: int) -> None:
-        if n > 0:
-            self._advance(int(n))
+        """Simulate ``n`` servo cycles. While a capture (``self.capture``, a
+        ``drive_emulator.scope.Capture``) records, the cycles run in pieces that end at its
+        sample instants; the pieces give the same floating-point result as one run."""
+        n = int(n)
+        cap = self.capture
+        while n > 0:
+            if cap is None or not cap.recording:
+                self._advance(n)
+                return
+            k = min(n, cap.steps_to_sample())
+            self._advance(k)
+            n -= k
+            cap.stepped(k, self)
 
 
 class ServoAxis(AxisBase):
@@ -190,6 +203,7 @@ class ServoAxis(AxisBase):
         self._v_ref = 0.0
         self._integ = 0.0
         self._tf = 0.0
+        self._tq_cmd = 0.0
         self._tm = 0.0
         self._tl_prev = 0.0
         self._t_dem = 0.0
@@ -318,6 +332,22 @@ class ServoAxis(AxisBase):
                          p.max_torque_pct / 100.0 * self._rated)
         self._gain_switching = bool(p.gain_switching)
         self._cmdtrq_per_acc = jset * r / self._rated * 100.0   # % per mm/s^2
+        self._set_notches(p)
+
+    def _set_notches(self, p: DriveParams) -> None:
+        """Coefficients of the two notches; a notch whose coefficients change starts from the
+        steady state of the torque it filters now (bumpless: no jump when switched on)."""
+        rate = self.servo_rate_hz
+        new = (notch_coefficients(p.notch1_hz, p.notch1_width, p.notch1_depth_pct, rate),
+               notch_coefficients(p.notch2_hz, p.notch2_width, p.notch2_depth_pct, rate))
+        old = getattr(self, "_notch", (None, None))
+        states = list(getattr(self, "_notch_state", ((0.0, 0.0), (0.0, 0.0))))
+        x = self._tf     # the first notch's input; the second's is the first's output
+        for i, c in enumerate(new):
+            if c is not None and c != old[i]:
+                states[i] = notch_steady_state(c, x)
+        self._notch = new
+        self._notch_state = tuple(states)
 
     # ------------------------------------------------------------------ public setters
     def set_enabled(self, on: bool) -> None:
@@ -383,7 +413,7 @@ class ServoAxis(AxisBase):
         step (``sine_mm_s(step)``, steps counted from the generator start), held over the step."""
         for j in range(n):
             self.set_velocity_target(offset_mm_s + sine_mm_s(base_step + j + 0.5))
-            self._advance(1)
+            self.run_steps(1)
 
     def reset_state(self, motor_pos_mm: float = 0.0, motor_vel_mm_s: float = 0.0,
                     twist_mm: float = 0.0, load_vel_mm_s: float | None = None) -> None:
@@ -413,6 +443,8 @@ class ServoAxis(AxisBase):
         self._vcmd = 0.0
         self._still_steps = 0
         self._limited = False
+        self._notch_state = ((0.0, 0.0), (0.0, 0.0))
+        self._tq_cmd = 0.0
 
     # ------------------------------------------------------------------ readouts
     @property
@@ -438,6 +470,13 @@ class ServoAxis(AxisBase):
     @property
     def trq_demand_pct(self) -> float:
         return self._t_dem / self._rated * 100.0
+
+    @property
+    def torque_command_pct(self) -> float:
+        """The torque command of the last cycle after the torque filter, the notches and the
+        limit, % rated: what the current loop takes (one cycle later with the computation
+        delay)."""
+        return self._tq_cmd / self._rated * 100.0
 
     @property
     def following_error_mm(self) -> float:
@@ -543,6 +582,15 @@ class ServoAxis(AxisBase):
         k_cmdf = self._k_cmdf
         tmax = self._tmax
         cmdtrq_per_acc = self._cmdtrq_per_acc
+        n1, n2 = self._notch
+        (n1s1, n1s2), (n2s1, n2s2) = self._notch_state
+        if n1 is not None:
+            n1b0, n1b1, n1b2, n1a1, n1a2 = n1
+        if n2 is not None:
+            n2b0, n2b1, n2b2, n2a1, n2a2 = n2
+        notch1 = n1 is not None
+        notch2 = n2 is not None
+        tq_cmd = self._tq_cmd
         enabled = self._enabled
         mode = int(self._mode) if enabled else 0
         target_pos = self._target_pos
@@ -646,6 +694,8 @@ class ServoAxis(AxisBase):
             if mode == 0:
                 t_dem = 0.0
                 tf = 0.0
+                n1s1 = n1s2 = n2s1 = n2s2 = 0.0
+                tq_cmd = 0.0
                 tm = 0.0
                 tl_prev = 0.0
                 integ = 0.0
@@ -667,15 +717,27 @@ class ServoAxis(AxisBase):
                     if ki == 0.0:
                         integ = 0.0
                 tf += kf * (t_dem - tf)
-                if tf > tmax:
+                tn = tf
+                if notch1:      # direct form II transposed
+                    y = n1b0 * tn + n1s1
+                    n1s1 = n1b1 * tn - n1a1 * y + n1s2
+                    n1s2 = n1b2 * tn - n1a2 * y
+                    tn = y
+                if notch2:
+                    y = n2b0 * tn + n2s1
+                    n2s1 = n2b1 * tn - n2a1 * y + n2s2
+                    n2s2 = n2b2 * tn - n2a2 * y
+                    tn = y
+                if tn > tmax:
                     tl = tmax
                     limited = True
-                elif tf < -tmax:
+                elif tn < -tmax:
                     tl = -tmax
                     limited = True
                 else:
-                    tl = tf
+                    tl = tn
                     limited = False
+                tq_cmd = tl
                 if delay1:
                     tl, tl_prev = tl_prev, tl
                 tm += k_cur * (tl - tm)
@@ -737,6 +799,12 @@ class ServoAxis(AxisBase):
                 # instantaneous): the samples then carry the period's impulse, which is what
                 # the tuner's eq. 5 compares, and a ringing mode averages out of them
                 inv_n = 1.0 / n_in_period
+                # what the statusword provider reads (torque limit, following error) as of
+                # this cycle, not of the start of this run of cycles: the record is then the
+                # same however the cycles were grouped (a capture runs them in pieces)
+                self._limited = limited
+                self._pf = pf
+                self._counts = counts
                 log_append(int(round(steps * dt * 1000.0)), vf, vel_fb, pf, pos_fb,
                            sum_af * inv_n * cmdtrq_per_acc, sum_trq * inv_n, fe, status(),
                            param_set)
@@ -752,6 +820,8 @@ class ServoAxis(AxisBase):
         self._v_ref = v_ref
         self._integ = integ
         self._tf = tf
+        self._notch_state = ((n1s1, n1s2), (n2s1, n2s2))
+        self._tq_cmd = tq_cmd
         self._tm = tm
         self._tl_prev = tl_prev
         self._t_dem = t_dem

@@ -6,11 +6,13 @@ can be proven on drives that are not ours:
 =========  ==================================================================================
 native     every object: the 100 ms log 0x2F10, the test-run programs 0x2E00, the staging
            object 0x3FFF, the trace 0x2F30, the gains 0x3003..0x3222 (protocol.vendor)
-generic    a plain CiA 402 drive: 0x2F10, 0x2E00, 0x3FFF and 0x2F30 are hidden (abort
-           0x06020000 over SDO and PDO); the standard objects and the gains remain
+generic    a plain CiA 402 drive: 0x2F10, 0x2E00, 0x3FFF, the trace 0x2F30 and the capture
+           0x2F31 are hidden (abort 0x06020000 over SDO and PDO); the standard objects and the
+           gains remain
 vendor-b   generic, and the gains move to 0x2100.. with a second maker's units and scales
            (table ``VENDOR_B``): inertia ratio in 0.1 %, position gains in 0.01 1/s, velocity
-           gains in 0.1 rad/s, integral times in ms x 100, filters in us, UNSIGNED32
+           gains in 0.1 rad/s, integral times in ms x 100, filters in us, notch frequencies in
+           0.1 Hz, UNSIGNED32
 =========  ==================================================================================
 
 Hidden objects stay inside (the drive application uses them); only the bus cannot reach them.
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 
 from protocol.errors import SdoAbortError
 from protocol.od import Access, DataType, ObjectDictionary, OdEntry
-from protocol.vendor import (MAX_TORQUE_SPEC, PARAMETERS, LOG_INDEX, STAGING_INDEX,
+from protocol.vendor import (CAPTURE_INDEX, MAX_TORQUE_SPEC, PARAMETERS, LOG_INDEX, STAGING_INDEX,
                              TEST_RUN_INDEX, TRACE_INDEX)
 
 from drive_emulator.errors import EmulatorError
@@ -36,7 +38,7 @@ from drive_emulator.errors import EmulatorError
 __all__ = ["OBJECT_SETS", "GENERIC_HIDDEN", "VENDOR_B", "VendorBObject", "apply_object_set"]
 
 OBJECT_SETS = ("native", "generic", "vendor-b")
-GENERIC_HIDDEN = (LOG_INDEX, TEST_RUN_INDEX, STAGING_INDEX, TRACE_INDEX)
+GENERIC_HIDDEN = (LOG_INDEX, TEST_RUN_INDEX, STAGING_INDEX, TRACE_INDEX, CAPTURE_INDEX)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +68,12 @@ VENDOR_B = (
     VendorBObject(0x2130, 0x3222, "command filter", "us", 0.001),
     VendorBObject(0x2140, 0x3110, "speed feed-forward", "0.01 %", 0.01),
     VendorBObject(0x2141, 0x3112, "torque feed-forward", "0.01 %", 0.01),
+    VendorBObject(0x2150, 0x3201, "notch 1 frequency", "0.1 Hz", 0.1),
+    VendorBObject(0x2151, 0x3202, "notch 1 width", "0.001", 0.001),
+    VendorBObject(0x2152, 0x3203, "notch 1 depth", "0.1 %", 0.1),
+    VendorBObject(0x2153, 0x3204, "notch 2 frequency", "0.1 Hz", 0.1),
+    VendorBObject(0x2154, 0x3205, "notch 2 width", "0.001", 0.001),
+    VendorBObject(0x2155, 0x3206, "notch 2 depth", "0.1 %", 0.1),
 )
 _NATIVE_SCALE = {spec.index: spec.scale for spec in PARAMETERS + (MAX_TORQUE_SPEC,)}
 

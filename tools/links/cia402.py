@@ -51,7 +51,7 @@ from protocol.od import DataType
 from protocol.pdo import PDO_NOT_VALID, mapping_value
 from protocol.vendor import LOG_DTYPE
 from tools import interrupt
-from tools.links.base import ApplyError, DriveLost, LinkError, state_name
+from tools.links.base import ApplyError, DriveLost, FastLook, LinkError, state_name
 from tools.links.canopen import _DT, CanopenLink
 from tools.profiles.master import SAMPLE_OBJECTS, MasterPath
 from tools.profiles.profile import DriveProfile
@@ -155,6 +155,7 @@ class Cia402Link(CanopenLink):
         self._t_sync = 0.0
         self._hold = False
         self._sample_ok = False
+        self._look: list | None = None       # the samples of a fast look going on
 
     # -- units ---------------------------------------------------------------------------
     def _pos_mm(self, raw: int) -> float:
@@ -383,6 +384,8 @@ class Cia402Link(CanopenLink):
         self._syncs += 1
         sample = self._collect(t_next)
         self._sample_ok = sample is not None
+        if self._look is not None:
+            self._look.append(sample)
         if sample is None:
             self.lost_samples += 1
             self._missing_run += 1
@@ -617,12 +620,16 @@ class Cia402Link(CanopenLink):
     def advance(self, seconds: float) -> None:
         interrupt.check()
         n = max(1, int(round(seconds / self.sync_period_s)))
-        for k in range(n):
-            if k % 10 == 0:
-                interrupt.check()
-                self.check_alive()
-            self._sync_once()
-        self.check_alive()
+        try:
+            for k in range(n):
+                if k % 10 == 0:
+                    interrupt.check()
+                    self.check_alive()
+                self._sync_once()
+            self.check_alive()
+        except DriveLost:
+            self._quick_stop()          # whatever answers still stops the axis
+            raise
 
     def wait_state(self, wanted: str, timeout_s: float = 2.0) -> None:
         """As DriveLink's; drive time advances through the sampling cycle (no motion step)."""
@@ -639,6 +646,39 @@ class Cia402Link(CanopenLink):
                 self._sync_once()
             finally:
                 self._hold = False
+
+    # -- the fast look, from the same stream ----------------------------------------------
+    def fast_look(self, seconds: float) -> FastLook | None:
+        """``advance(seconds)`` while keeping every SYNC sample: the servo-band look of a
+        drive with no capture of its own, at the SYNC rate (1 / sync_period: 100 Hz at 10 ms,
+        so it sees up to 50 Hz; a faster resonance folds below that). vel_err = demand -
+        actual velocity (0x606B - 0x606C), torque = 0x6074 when the profile maps it, else the
+        actual torque 0x6077, cmd_vel = 0x606B. A lost sample is never filled in: the look is
+        the longest run of consecutive samples, None when that is shorter than half of it."""
+        if not seconds > 0:
+            raise LinkError(f"a fast look needs a positive length (got {seconds!r} s)")
+        self._look = []
+        try:
+            self.advance(seconds)
+        finally:
+            look, self._look = self._look, None
+        best, run = [], []
+        for sample in look:
+            if sample is None:
+                run = []
+                continue
+            run.append(sample)
+            if len(run) > len(best):
+                best = run
+        n = int(round(seconds / self.sync_period_s))
+        if len(best) < max(2, n // 2):
+            return None
+        u = self.mp.units
+        trq = 0x6074 if any(0x6074 in objs for _, objs in self.mp.sampling.tpdo) else 0x6077
+        cmd = np.array([s[0x606B] for s in best], dtype=np.float64) * u.velocity_mm_s
+        act = np.array([s[0x606C] for s in best], dtype=np.float64) * u.velocity_mm_s
+        torque = np.array([s[trq] for s in best], dtype=np.float64) * u.torque_pct
+        return FastLook(1.0 / self.sync_period_s, cmd - act, torque, cmd)
 
     # -- figures -------------------------------------------------------------------------
     def figures(self) -> dict:
