@@ -208,3 +208,46 @@ def test_variable_program_plan_centres_each_ramp_on_its_section_boundary():
     assert [c[0] for c in fwd[3]] == pytest.approx([2200 - d / 2, 4200 - d / 2,
                                                     6200 - d / 2, 8200 - d / 2])
     assert [c[2] for c in fwd[3]] == [600.0, 400.0, 600.0, 400.0]
+
+
+
+def _heard(listener) -> list:
+    out = []
+    while (msg := listener.recv(0)) is not None:
+        out.append(msg)
+    return out
+
+
+def _i32(data: bytes, offset: int) -> int:
+    return int.from_bytes(data[offset:offset + 4], "little", signed=True)
+
+
+def test_fast_look_comes_from_the_sync_stream_and_never_fills_a_lost_sample(emulated_drive):
+    drive = emulated_drive("cia402-look", timing="sync", objects="generic")
+    listener = drive.bus()
+    # one TPDO2 (actual position and velocity) lost in the look's second half
+    shim = DroppingBus(drive.bus(), lambda msg, n: msg.arbitration_id == 0x281 and n == 260)
+    link = _link(drive, DriveProfile.load(GENERIC), bus=shim)
+    try:
+        link.connect()
+        link.start_program("constant")
+        link.enable()
+        link.advance(1.0)
+        s0 = link._syncs
+        look = link.fast_look(2.0)                           # SYNCs s0 + 1 .. s0 + 200
+    finally:
+        link.disable()
+        link.close()
+        shim.shutdown()
+    assert s0 + 100 < 260 <= s0 + 200
+    assert look.rate_hz == 100.0 and look.seconds == pytest.approx((260 - s0 - 1) / 100.0)
+    # the reference: the test's own decoding of TPDO2 and TPDO3, frame k answering SYNC k
+    msgs = _heard(listener)
+    act = [_i32(m.data, 4) for m in msgs if m.arbitration_id == 0x281]     # 0x606C
+    dem = [_i32(m.data, 4) for m in msgs if m.arbitration_id == 0x381]     # 0x606B
+    first = s0 + 1                                          # the look's first SYNC
+    want_cmd = np.array(dem[first - 1:first - 1 + look.n_samples]) * 1e-3
+    want_err = want_cmd - np.array(act[first - 1:first - 1 + look.n_samples]) * 1e-3
+    np.testing.assert_allclose(look.cmd_vel_mm_s, want_cmd, atol=1e-9)
+    np.testing.assert_allclose(look.vel_err_mm_s, want_err, atol=1e-9)
+    assert float(np.max(look.cmd_vel_mm_s)) == pytest.approx(400.0)      # on the plateau

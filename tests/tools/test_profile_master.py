@@ -95,3 +95,32 @@ def test_the_cli_lists_the_emulators_object_sets():
     from tools.commands import emulate
 
     assert emulate.OBJECT_SETS == OBJECT_SETS       # written out so --help needs no emulator
+
+
+def test_tune_limits_on_the_command_line_replace_the_profiles(tmp_path):
+    from tools.commands.tune import with_limits
+    from tools.errors import UserError
+
+    p = with_limits(DriveProfile.load(GENERIC), 150.0, "-10:500")
+    lim = p.master.limits
+    assert (lim.max_torque_pct, lim.travel_min_mm, lim.travel_max_mm) == (150.0, -10.0, 500.0)
+    assert DriveProfile.load(GENERIC).master.limits.max_torque_pct == 300.0
+    with pytest.raises(UserError, match=r"--travel-mm must be MIN:MAX in mm \(got '5'\)"):
+        with_limits(DriveProfile.load(GENERIC), None, "5")
+    with pytest.raises(UserError, match=r"MIN must be below MAX"):
+        with_limits(DriveProfile.load(GENERIC), None, "5:-5")
+    with pytest.raises(UserError, match=r"need a profile with \[motion\]"):
+        with_limits(DriveProfile.default(), 100.0, None)
+
+
+def test_tune_refuses_a_program_outside_the_command_line_travel(emulated_drive, capsys,
+                                                                tmp_path):
+    drive = emulated_drive("tune-travel", timing="sync", objects="generic")
+    rc = main(["tune", "--interface", "virtual", "--channel", drive.channel, "--node-id", "1",
+               "--profile", str(GENERIC), "--lockstep", "--travel-mm=-10:500", "--quiet",
+               "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "travels 0..10000 mm from the start, outside the software limits -10..500 mm" in err
+    assert drive.emulator.dictionary.get(0x607A) == 0           # no move was sent
+    assert drive.emulator.dictionary.get((0x607D, 2)) == 2**31 - 1   # restored

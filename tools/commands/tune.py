@@ -63,6 +63,13 @@ def register(sub) -> None:
             "plots). Ctrl-C rolls the drive back to the starting set."),
     )
     add_bus_arguments(p)
+    g = p.add_argument_group("limits while tuning (a profile with [motion] only; they override "
+                             "its [limits] and are restored after the session)")
+    g.add_argument("--max-torque-pct", type=float, metavar="PCT",
+                   help="torque limit 0x6072 during the session [% of rated torque]")
+    g.add_argument("--travel-mm", metavar="MIN:MAX",
+                   help="software position limits 0x607D during the session, relative to where "
+                        "the axis stands at the start [mm], e.g. --travel-mm=-50:10050")
     p.add_argument("--program", choices=("constant", "variable"), default="constant",
                    help="test-run program: constant 400 mm/s, or variable 400/600 mm/s "
                         "(default: %(default)s)")
@@ -99,6 +106,34 @@ def load_profile(path: Path | None) -> DriveProfile:
         return DriveProfile.load(path) if path else DriveProfile.default()
     except ProfileError as exc:
         raise UserError(str(exc)) from None
+
+
+def with_limits(profile: DriveProfile, max_torque_pct: float | None,
+                travel_mm: str | None) -> DriveProfile:
+    """The profile with --max-torque-pct / --travel-mm in place of its [limits]."""
+    import dataclasses
+    import math
+
+    if max_torque_pct is None and travel_mm is None:
+        return profile
+    if profile.master is None:
+        raise UserError(f"--max-torque-pct and --travel-mm need a profile with [motion] (the "
+                        f"master-side data path); {profile.path} has none")
+    lim = profile.master.limits
+    if max_torque_pct is not None:
+        if not (math.isfinite(max_torque_pct) and max_torque_pct > 0):
+            raise UserError(f"--max-torque-pct must be > 0 % (got {max_torque_pct})")
+        lim = dataclasses.replace(lim, max_torque_pct=float(max_torque_pct))
+    if travel_mm is not None:
+        try:
+            lo, hi = (float(v) for v in travel_mm.split(":"))
+        except ValueError:
+            raise UserError(f"--travel-mm must be MIN:MAX in mm (got {travel_mm!r})") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise UserError(f"--travel-mm: MIN must be below MAX (got {travel_mm!r})")
+        lim = dataclasses.replace(lim, travel_min_mm=lo, travel_max_mm=hi)
+    return dataclasses.replace(profile,
+                               master=dataclasses.replace(profile.master, limits=lim))
 
 
 def options_from_args(args, name: str, program: str) -> SessionOptions:
@@ -166,7 +201,7 @@ def run(args) -> int:
     from tools.session.runner import default_out_dir, run_canopen_session
     from tools.session.loop import SessionError
 
-    profile = load_profile(args.profile)
+    profile = with_limits(load_profile(args.profile), args.max_torque_pct, args.travel_mm)
     options = options_from_args(args, args.program, args.program)
     check_tuner_config(profile, options)
     out = args.out or default_out_dir("tune")

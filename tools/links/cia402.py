@@ -376,8 +376,14 @@ class Cia402Link(CanopenLink):
             now = time.monotonic()
             if self._t_sync > now:
                 time.sleep(self._t_sync - now)
-            elif now - self._t_sync > self.sync_period_s:
-                self._t_sync = now                       # late by a period: no burst
+            elif now - self._t_sync > self.sync_period_s and self._syncs:
+                # late by a period or more (the master was busy): those SYNC periods were not
+                # sampled, so the record being built is lost; the schedule restarts, no burst
+                self.lost_samples += int((now - self._t_sync) / self.sync_period_s)
+                self._period_lost = True
+                self._t_sync = now
+            elif not self._syncs:
+                self._t_sync = now
             self._t_sync += self.sync_period_s
             t_next = self._t_sync
         self._send(sync_cobid(), b"")
@@ -390,7 +396,12 @@ class Cia402Link(CanopenLink):
             self.lost_samples += 1
             self._missing_run += 1
             self._period_lost = True
-            if self._missing_run >= LOST_AFTER_PERIODS:
+            # lockstep: each missing period was fenced, so 20 in a row is a drive that answers
+            # SDO but samples nothing; on the wall clock, also as long as the heartbeat
+            # consumer's timeout (a busy machine may hold frames back for a while)
+            need = LOST_AFTER_PERIODS if self._lockstep else max(
+                LOST_AFTER_PERIODS, int(math.ceil(self._consumer_timeout_s / self.sync_period_s)))
+            if self._missing_run >= need:
                 self._quick_stop()
                 raise DriveLost(f"lost {self.description}: no TPDOs for {self._missing_run} "
                                 f"SYNC periods in a row")
