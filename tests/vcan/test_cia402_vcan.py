@@ -1,15 +1,16 @@
 """Tuning a drive that is not ours over SocketCAN (issue 15): the emulated drive in `generic`
 and `vendor-b` mode in one process, `servotune tune --profile ...` in another.
 
-1. generic: `emulate --objects generic --timing realtime`, `tune --profile generic.toml`
-   sending SYNC on the wall clock every 10 ms: the session ends and reports its figures;
+1. generic: `emulate --objects generic --timing sync`, `tune --lockstep --profile
+   generic.toml`: the session's SYNCs are the drive's clock; it ends and reports its figures;
 2. vendor-b, the same with `vendor_b.toml`, while a bounded `cangen` flood of frames no CANopen
    node reads fills the bus: the session ends, and every SYNC period is either a sample or
    counted as lost (never fed as data).
 
-(Both in real time, as the other sessions of the VM stage: in the VM's software emulation a
-lockstep drive, simulating each SYNC when it reaches it, answered too late for the SDO
-timeouts.)
+Lockstep, with SDO and heartbeat timeouts of 5 s: in the VM's software emulation the Python
+drive cannot sample 3 TPDOs at 100 SYNC/s in real time (a realtime drive fell behind its
+receive queue until an SDO answer took longer than 1.5 s), while in lockstep it takes the
+time it needs.
 
 Every process is bounded in time, the flood in frame count. The subprocesses get this
 checkout on PYTHONPATH, so they run the code under test whatever `servotune` is installed.
@@ -29,7 +30,8 @@ pytestmark = [pytest.mark.vcan, pytest.mark.timeout(1200)]
 
 PROFILES = ROOT / "tools" / "profiles"
 ENV = {"PYTHONPATH": str(ROOT)}
-SESSION = ("--window", "50", "--max-windows", "2", "--poll", "2", "--quiet", "--json")
+SESSION = ("--window", "50", "--max-windows", "2", "--poll", "2", "--quiet", "--json",
+           "--lockstep", "--sdo-timeout", "5", "--heartbeat-timeout", "5")
 SESSION_S = 400.0
 
 
@@ -78,22 +80,22 @@ def _check(result: dict, out: Path) -> None:
     assert set(after["raw"]) == set(json.loads((out / "params_before.json").read_text())["raw"])
 
 
-def test_generic_drive_tuned_over_vcan_with_sync_on_the_wall_clock(tmp_path):
+def test_generic_drive_tuned_in_lockstep_over_vcan(tmp_path):
     peers = Peers(tmp_path)
     try:
         out = tmp_path / "generic"
-        result = _run(peers, "generic", 5, "generic", "realtime", PROFILES / "generic.toml",
+        result = _run(peers, "generic", 5, "generic", "sync", PROFILES / "generic.toml",
                       (), out)
     finally:
         peers.stop_all()
     _check(result, out)
 
 
-def test_vendor_b_drive_tuned_periodically_under_a_bounded_cangen_flood(tmp_path):
+def test_vendor_b_drive_tuned_in_lockstep_under_a_bounded_cangen_flood(tmp_path):
     peers = Peers(tmp_path)
     try:
         out = tmp_path / "vendor-b"
-        result = _run(peers, "vendor-b", 6, "vendor-b", "realtime", PROFILES / "vendor_b.toml",
+        result = _run(peers, "vendor-b", 6, "vendor-b", "sync", PROFILES / "vendor_b.toml",
                       (), out, flood=True)
     finally:
         peers.stop_all()

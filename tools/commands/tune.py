@@ -70,6 +70,13 @@ def register(sub) -> None:
     g.add_argument("--travel-mm", metavar="MIN:MAX",
                    help="software position limits 0x607D during the session, relative to where "
                         "the axis stands at the start [mm], e.g. --travel-mm=-50:10050")
+    g = p.add_argument_group("timeouts (CANopen)")
+    g.add_argument("--sdo-timeout", type=float, default=0.5, metavar="S",
+                   help="SDO response timeout [s] (default: %(default)s); a slow bus or a slow "
+                        "emulated drive may need more")
+    g.add_argument("--heartbeat-timeout", type=float, default=1.0, metavar="S",
+                   help="the drive is lost after this long without its heartbeat [s] "
+                        "(default: %(default)s)")
     p.add_argument("--program", choices=("constant", "variable"), default="constant",
                    help="test-run program: constant 400 mm/s, or variable 400/600 mm/s "
                         "(default: %(default)s)")
@@ -201,6 +208,10 @@ def run(args) -> int:
     from tools.session.runner import default_out_dir, run_canopen_session
     from tools.session.loop import SessionError
 
+    for name in ("sdo_timeout", "heartbeat_timeout"):
+        value = getattr(args, name)
+        if not (0.05 <= value <= 60.0):
+            raise UserError(f"--{name.replace('_', '-')} must be 0.05..60 s (got {value})")
     profile = with_limits(load_profile(args.profile), args.max_torque_pct, args.travel_mm)
     options = options_from_args(args, args.program, args.program)
     check_tuner_config(profile, options)
@@ -228,7 +239,8 @@ def run(args) -> int:
         try:
             result = run_canopen_session(
                 bus, args.node_id, profile, options, out, interface_desc=describe(args),
-                lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet)
+                lockstep=args.lockstep, trace_format=args.trace_format, quiet=args.quiet,
+                sdo_timeout_s=args.sdo_timeout, heartbeat_timeout_s=args.heartbeat_timeout)
         except (LinkError, SessionError) as exc:
             raise JobError(str(exc)) from None
         finally:

@@ -113,6 +113,9 @@ class Cia402Link(CanopenLink):
             raise LinkError(f"profile {profile.path} has no [motion] table: it is for a drive "
                             "with its own log (use CanopenLink)")
         super().__init__(bus, node_id, profile, **kwargs)
+        # lockstep: how long the TPDOs of a SYNC may take before the SDO fence is sent (a
+        # fence costs a round trip; a slow drive, given a long SDO timeout, gets longer)
+        self._fence_s = max(LOCKSTEP_FENCE_S, kwargs.get("sdo_timeout_s", 0.5) / 25.0)
         self.mp: MasterPath = profile.master
         s = self.mp.sampling
         self.sync_period_s = s.sync_period_ms / 1000.0
@@ -348,7 +351,7 @@ class Cia402Link(CanopenLink):
         fenced = False
         while len(frames) < len(want):
             if self._lockstep:
-                timeout = LOCKSTEP_FENCE_S if not fenced else 0.0
+                timeout = self._fence_s if not fenced else 0.0
             else:
                 timeout = max(0.0, t_next - time.monotonic()) if t_next else 0.0
             try:
