@@ -75,7 +75,8 @@ def register(sub) -> None:
                    help="SDO response timeout [s] (default: %(default)s); a slow bus or a slow "
                         "emulated drive may need more")
     g.add_argument("--heartbeat-timeout", type=float, default=1.0, metavar="S",
-                   help="the drive is lost after this long without its heartbeat [s] "
+                   help="the drive is lost after this long without its heartbeat, and the "
+                        "drive stops after this long (at least 1 s) without the session's [s] "
                         "(default: %(default)s)")
     p.add_argument("--program", choices=("constant", "variable"), default="constant",
                    help="test-run program: constant 400 mm/s, or variable 400/600 mm/s "

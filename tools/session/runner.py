@@ -102,7 +102,8 @@ def run_canopen_session(
     link_cls = Cia402Link if profile.data_path == "master" else CanopenLink
     link = link_cls(bus, node_id, profile, interface_desc=interface_desc, lockstep=lockstep,
                     trace=trace, sdo_timeout_s=sdo_timeout_s,
-                    consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
+                    consumer_timeout_ms=int(heartbeat_timeout_s * 1000),
+                    drive_consumer_ms=max(1000, int(heartbeat_timeout_s * 1000)))
     try:
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
