@@ -30,7 +30,10 @@ pytestmark = [pytest.mark.vcan, pytest.mark.timeout(1200)]
 
 PROFILES = ROOT / "tools" / "profiles"
 ENV = {"PYTHONPATH": str(ROOT)}
-SESSION = ("--window", "50", "--max-windows", "2", "--poll", "2", "--quiet", "--json",
+# one window and the validation window of 50 records each: in the VM's software emulation a
+# lockstep SYNC period costs about 0.1 s of wall time (measured: the two-window sessions of
+# generic and vendor-b took 547 s and 203 s, the first with the guest's cold caches)
+SESSION = ("--window", "50", "--max-windows", "1", "--poll", "1", "--quiet", "--json",
            "--lockstep", "--sdo-timeout", "5", "--heartbeat-timeout", "5")
 SESSION_S = 400.0
 
