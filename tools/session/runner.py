@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 
+from tools import interrupt
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
 from tools.links.cia402 import Cia402Link
@@ -68,6 +69,7 @@ def _run_and_report(session: TuningSession, true_inertia_ratio_pct: float | None
     done_with_drive()
     result["true_inertia_ratio_pct"] = true_inertia_ratio_pct
     result.update(facts or {})
+    interrupt.pause_at("report")
     write_report(session, result)
     return result
 
@@ -87,6 +89,7 @@ def run_canopen_session(
     sdo_timeout_s: float = 0.5,
     heartbeat_timeout_s: float = 1.0,
     stream=None,
+    observer=None,
     facts: dict | None = None,
 ) -> dict:
     """One whole session on ``bus``; returns the scenario record (the JSON schema's entry),
@@ -105,12 +108,14 @@ def run_canopen_session(
                     consumer_timeout_ms=int(heartbeat_timeout_s * 1000),
                     drive_consumer_ms=max(1000, int(heartbeat_timeout_s * 1000)))
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)
         trace.open(out_dir / f"trace.{trace_format}")
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X} {ident.device_name!r}")
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
         result = _run_and_report(session, true_inertia_ratio_pct, facts=facts)
         if isinstance(link, Cia402Link):
             result["sampling"] = link.figures()
@@ -126,7 +131,7 @@ def run_canopen_session(
 
 def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
                        options: SessionOptions, out_dir: Path, *, quiet: bool = False,
-                       stream=None) -> dict:
+                       stream=None, observer=None) -> dict:
     """One whole session over Modbus TCP (no CAN trace: the folder has no trace file)."""
     from tools.links.modbus import ModbusLink
 
@@ -146,12 +151,14 @@ def run_modbus_session(host: str, port: int, unit: int, profile: DriveProfile,
             link.set_watchdog_ms(0)
 
     try:
+        interrupt.pause_at("connect")
         ident = link.connect()
         out_dir.mkdir(parents=True, exist_ok=True)     # only once the drive answered
         progress(f"found {link.description}: vendor 0x{ident.vendor_id:08X} product "
                  f"0x{ident.product_code:08X}")
         armed = _arm_watchdog(link, progress)
-        session = TuningSession(link, profile, options, out_dir, progress=progress)
+        session = TuningSession(link, profile, options, out_dir, progress=progress,
+                                observer=observer)
         return _run_and_report(session, None, disarm)
     finally:
         try:
