@@ -33,6 +33,7 @@ SUBCOMMANDS = (
     "validate",
     "vcan_up",
     "view",
+    "profile",
 )
 
 

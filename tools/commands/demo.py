@@ -14,9 +14,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tools.errors import JobError, UserError
+from tools.commands.emulate import OBJECT_SETS, OBJECTS_HELP
 from tools.live.options import start_live
 from tools.commands.tune import (add_session_arguments, check_tuner_config, load_profile,
                                  options_from_args)
+
+# the shipped profile of each object set (demo --objects without --profile)
+OBJECT_PROFILES = {"native": None, "generic": "generic.toml", "vendor-b": "vendor_b.toml"}
 
 if TYPE_CHECKING:          # annotations only; imported where used
     from drive_emulator.plant import Plant
@@ -64,6 +68,9 @@ def register(sub) -> None:
                         "the built-in plant's is 1); the report says which seed was used; for "
                         "--scenario scara the seed of the random estimation reference "
                         "(default there: 1)")
+    p.add_argument("--objects", choices=OBJECT_SETS, default="native",
+                   help=OBJECTS_HELP.replace("(default", "; without --profile the demo uses "
+                                             "that shipped profile (default", 1))
     g = p.add_argument_group("scenario scara over a bus")
     g.add_argument("--scara-bus", choices=("none", "virtual", "external"), default="none",
                    help="none: the machine in this process, no bus; virtual: the multi-node "
@@ -100,7 +107,8 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile, live=None) -
     drive_bus = can.Bus(interface="virtual", channel=channel)
     master_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
     seed, source = plant_seed(plant, args.seed)
-    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=seed)
+    emulator = DriveEmulator(drive_bus, node_id=1, plant=plant, timing="sync", seed=seed,
+                             objects=getattr(args, "objects", "native"))
     emulator.start()
     try:
         options = options_from_args(args, name, SCENARIOS[name])
@@ -120,6 +128,16 @@ def run_scenario(name: str, plant: Plant, args, out: Path, profile, live=None) -
         emulator.stop()
         master_bus.shutdown()
         drive_bus.shutdown()
+
+
+def shipped_profile(objects: str) -> Path | None:
+    """The profile shipped for an object set (None: the default, emulated_drive.toml)."""
+    from importlib import resources
+
+    name = OBJECT_PROFILES[objects]
+    if name is None:
+        return None
+    return Path(str(resources.files("tools.profiles").joinpath(name)))
 
 
 def _virtual_pair():
@@ -334,7 +352,7 @@ def run(args) -> int:
     from tools.session.loop import SessionError
 
     plant = load_plant(args.plant) if args.plant else Plant.default()
-    profile = load_profile(args.profile)
+    profile = load_profile(args.profile or shipped_profile(args.objects))
     out = args.out or default_out_dir("demo")
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
     for name in names:                  # every option checked before any drive starts

@@ -11,6 +11,7 @@ import can
 from tools import interrupt
 from tools.links.base import LinkError
 from tools.links.canopen import CanopenLink
+from tools.links.cia402 import Cia402Link
 from tools.profiles.profile import DriveProfile
 from tools.session.report import write_report
 from tools.session.loop import SessionError, SessionOptions, TuningSession
@@ -100,9 +101,12 @@ def run_canopen_session(
         if not quiet:
             print(f"[{options.name}] {line}", file=stream, flush=True)
 
-    link = CanopenLink(bus, node_id, profile, interface_desc=interface_desc, lockstep=lockstep,
-                       trace=trace, sdo_timeout_s=sdo_timeout_s,
-                       consumer_timeout_ms=int(heartbeat_timeout_s * 1000))
+    # a profile with a master-side data path ([motion]): the link moves and samples the axis
+    link_cls = Cia402Link if profile.data_path == "master" else CanopenLink
+    link = link_cls(bus, node_id, profile, interface_desc=interface_desc, lockstep=lockstep,
+                    trace=trace, sdo_timeout_s=sdo_timeout_s,
+                    consumer_timeout_ms=int(heartbeat_timeout_s * 1000),
+                    drive_consumer_ms=max(1000, int(heartbeat_timeout_s * 1000)))
     try:
         interrupt.pause_at("connect")
         ident = link.connect()
@@ -113,6 +117,10 @@ def run_canopen_session(
         session = TuningSession(link, profile, options, out_dir, progress=progress,
                                 observer=observer)
         result = _run_and_report(session, true_inertia_ratio_pct, facts=facts)
+        if isinstance(link, Cia402Link):
+            result["sampling"] = link.figures()
+            if profile.master.store and result.get("status") == "converged":
+                link.store()
         return result
     finally:
         try:
