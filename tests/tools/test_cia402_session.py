@@ -1,7 +1,7 @@
 """Whole tuning sessions through Cia402Link: the session loop unchanged, the data path the
 master's. Unit: a short session over generic with frames dropped on the way. Slow: the demo's
-sessions on the default plant and seed in generic and vendor-b mode against the native-log
-sessions, within 10 % (issue 15's "Done when")."""
+sessions (the paper's method) on the default plant and seed in generic and vendor-b mode against
+the native-log sessions, within 10 % (issue 15's "Done when")."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_a_short_generic_session_counts_dropped_samples_and_tunes(emulated_drive
     shim = DroppingBus(drive.bus(receive_own_messages=True),
                        lambda msg, n: msg.arbitration_id == 0x481 and n % 53 == 7)
     options = SessionOptions(name="constant", program="constant", max_windows=2, window=60,
-                             poll_s=1.0)
+                             poll_s=1.0, method="paper")
     link = Cia402Link(shim, 1, DriveProfile.load(PROFILES / "generic.toml"), lockstep=True,
                       interface_desc="virtual:shim")
     try:
@@ -56,7 +56,14 @@ def _demo(objects: str, scenario: str, out: Path) -> dict:
 
     from tools.cli import build_parser
 
-    args = build_parser().parse_args(["demo", "--objects", objects, "--quiet", "--json"])
+    # the paper's method: its windows are the same records on every data path; the product
+    # method's fast look differs by path (the drive's 2 kHz capture against the master's SYNC
+    # stream at 100 Hz), see the issue 15 note
+    from tests.tools.test_tuner_plants import CALIBRATION_FLAGS
+
+    flags = [a for k, v in CALIBRATION_FLAGS.items() for a in ("--tuner", f"{k}={v}")]
+    args = build_parser().parse_args(["demo", "--objects", objects, "--method", "paper",
+                                      *flags, "--quiet", "--json"])
     return run_scenario(scenario, Plant.default(), args, out,
                         load_profile(shipped_profile(objects)))
 
@@ -77,6 +84,13 @@ def test_sessions_on_generic_and_vendor_b_agree_with_native_within_10_pct(
     assert got["status"] == ref["status"] == "converged"
     for metric in ("mae_vel", "mae_pos"):
         assert got["after"][metric] == pytest.approx(ref["after"][metric], rel=0.10), metric
+    # every parameter both profiles map (the shipped generic/vendor-b profiles leave the
+    # optional velocity feed-forward out; the paper's method never changes it)
+    from tools.profiles.profile import LOGICAL_PARAMS, OPTIONAL_PARAMS
+
+    assert set(LOGICAL_PARAMS) - set(OPTIONAL_PARAMS) <= set(got["params_after"])
     for name, value in ref["params_after"].items():
+        if name not in got["params_after"] and name in OPTIONAL_PARAMS:
+            continue
         assert got["params_after"][name] == pytest.approx(value, rel=0.10, abs=1e-9), name
     assert got["sampling"]["lost_samples"] == 0 and got["lost_records"] == 0

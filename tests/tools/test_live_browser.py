@@ -241,7 +241,10 @@ def test_view_replays_the_session_folder_in_the_page(tmp_path, chromium):
 
 def test_the_keep_best_button_leaves_the_best_measured_set_on_the_drive(tmp_path, chromium):
     out = tmp_path / "demo"
-    demo = _Demo(out, "--quiet", "--live", "127.0.0.1:0")
+    # the paper's method: its second window already beats the start set, so "the best set"
+    # differs from the starting one when Keep best is pressed (the product method's first
+    # windows drop to a safe level and may score worse than the start)
+    demo = _Demo(out, "--quiet", "--live", "127.0.0.1:0", "--method", "paper")
     try:
         page, _ = chromium.new_page(demo.url())
         page.wait_for("document.querySelectorAll('#windows tbody tr').length >= 2", 120,

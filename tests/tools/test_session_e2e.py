@@ -27,6 +27,7 @@ from drive_emulator import DriveEmulator
 from drive_emulator.params import PARAMETERS
 from drive_emulator.plant import Plant
 from protocol.errors import SdoAbortError
+from tests.tools.test_tuner_plants import CALIBRATION_FLAGS
 from tools.cli import main
 from tools.links.base import LinkError
 from tools.logs.table import COLUMNS, read_csv
@@ -54,7 +55,11 @@ def _assert_session_folder(folder: Path) -> None:
     assert lines
     for line in lines:
         entry = json.loads(line)
-        assert {"window", "metrics", "regime", "rules_fired", "params"} <= set(entry)
+        # a window of the paper's method names its regime and rules, the product's its phase
+        # and rule (a drive-fault entry of the product has no metrics)
+        assert {"window", "params"} <= set(entry) or {"window", "event"} <= set(entry)
+        assert ({"metrics", "regime", "rules_fired"} <= set(entry)
+                or {"phase", "rule", "why", "metrics"} <= set(entry) or "event" in entry)
     cols = read_csv(folder / "log.csv")
     assert len(cols["seq"]) > 0
     assert np.all(np.diff(cols["seq"]) == 1), "log.csv has a gap"
@@ -151,6 +156,9 @@ class Rig:
         self.drive_bus.shutdown()
 
     def session(self, out: Path, *, progress_hook=None, trace_format="blf", **opts) -> dict:
+        # the paper's loop with the calibration flags these plant tests were written for (the
+        # product method has its own: tests/tools/test_product_*.py)
+        opts.setdefault("tuner_overrides", dict(CALIBRATION_FLAGS))
         options = SessionOptions(name="e2e", program=opts.pop("program", "constant"),
                                  method=opts.pop("method", "paper"),
                                  window=opts.pop("window", 300),

@@ -780,6 +780,9 @@ class TuningSession:
             entry["params_next"] = nxt
             entry["changed"] = {k: [entry["params"][k], nxt[k]] for k in nxt
                                 if nxt[k] != entry["params"][k]}
+        # the best measured set so far (lowest window score), for --keep-best and Keep best
+        if out.score == out.score and (self.best is None or out.score < self.best.score):
+            self.best = _Best(float(out.score), dict(self.current_raw), int(out.windows_evaluated))
         flat = dict(entry["metrics"])
         flat["inertia_ratio_pct"] = entry["params"]["inertia_ratio_pct"]
         flat["stiffness"] = entry["params"]["stiffness"]
