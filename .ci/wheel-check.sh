@@ -108,7 +108,7 @@ done
 say "servotune --help and the --help of ${#COMMANDS[@]} subcommands: ${COMMANDS[*]}"
 
 T2=$(now)
-step demo "$SERVOTUNE" demo --scenario constant --window 200 --max-windows 1 \
+step demo "$SERVOTUNE" demo --method paper --scenario constant --window 200 --max-windows 1 \
     --out "$WORK/run/demo" --json
 "$VPY" - "$WORK/demo.log" "$WORK/run/demo/constant" <<'EOF' || die "the demo's first window"
 import json, sys
