@@ -9,8 +9,8 @@
 #    (.ci/wheel_contents.py).
 # 3. Installs the wheel, not editable, with its runtime dependencies into a fresh virtualenv.
 # 4. From a folder outside the source tree, with no PYTHONPATH: `servotune --help`, each
-#    subcommand's `--help`, and the demo's first window (one 200-sample window of the constant
-#    scenario) with its session folder.
+#    subcommand's `--help`, and the demo's first window (the paper's method: one 200-sample
+#    window of the constant scenario) with its session folder.
 # Any step that fails ends the stage with its output and a non-zero status.
 #
 # Usage: bash .ci/wheel-check.sh   (from anywhere; needs git, and pip's access to its index)
