@@ -33,7 +33,7 @@ ENV = {"PYTHONPATH": str(ROOT)}
 # one window and the validation window of 50 records each: in the VM's software emulation a
 # lockstep SYNC period costs about 0.1 s of wall time (measured: the two-window sessions of
 # generic and vendor-b took 547 s and 203 s, the first with the guest's cold caches)
-SESSION = ("--window", "50", "--max-windows", "1", "--poll", "1", "--quiet", "--json",
+SESSION = ("--method", "paper", "--window", "50", "--max-windows", "1", "--poll", "1", "--quiet", "--json",
            "--lockstep", "--sdo-timeout", "5", "--heartbeat-timeout", "5")
 SESSION_S = 400.0
 
